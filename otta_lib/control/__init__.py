@@ -1,0 +1,33 @@
+"""dm_control physics novelties as gymnasium environments (``NovControl/`` ids).
+
+The catalogue (:data:`NOVELTIES`): walker thigh length (0.175 <-> 0.3, and from the stock 0.225), quadruped
+torso density (1000 <-> 2000), cartpole swing-up pole length (1 <-> 2). Each env rebuilds its physics from the
+edited MJCF at the first reset of a new phase, with the injection API of :mod:`otta_lib.schedule` and the
+phased-env protocol of :mod:`otta_lib.vector`. Importing this package registers the ids.
+"""
+
+import os
+
+# MuJoCo picks its GL backend when dm_control is first imported, so this must come before any dm_control
+# import. EGL needs neither a display nor a GPU (Mesa renders in software when there is none); stepping never
+# touches GL at all, only ``render`` does. A value the user has set wins.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from otta_lib.control.domains import DOMAINS, ScaledStandWalker  # noqa: E402
+from otta_lib.control.env import DEFAULT_INJECTION, NovControlEnv  # noqa: E402
+from otta_lib.control.novelties import NOVELTIES, PhysicsNovelty, get_novelty  # noqa: E402
+from otta_lib.control.registry import make_control_env, register_all, registered_ids  # noqa: E402
+
+register_all()
+
+__all__ = [
+    "DEFAULT_INJECTION",
+    "DOMAINS",
+    "NOVELTIES",
+    "NovControlEnv",
+    "PhysicsNovelty",
+    "ScaledStandWalker",
+    "get_novelty",
+    "make_control_env",
+    "registered_ids",
+]

@@ -1,0 +1,39 @@
+"""The ``NovControl/`` gymnasium ids, one per catalogue novelty, and the ``make_control_env`` factory."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from otta_lib.control.env import DEFAULT_INJECTION, NovControlEnv
+from otta_lib.control.novelties import NOVELTIES, get_novelty
+
+NAMESPACE = "NovControl"
+ENTRY_POINT = "otta_lib.control.env:NovControlEnv"
+
+
+def env_id(name: str) -> str:
+    return f"{NAMESPACE}/{name}-v0"
+
+
+def registered_ids() -> list[str]:
+    """The ``NovControl/<Novelty>-v0`` ids, in catalogue order."""
+    return [env_id(name) for name in NOVELTIES]
+
+
+def register_all() -> None:
+    """Register every catalogue novelty with gymnasium; registering twice (re-import, reload) is a no-op.
+
+    No ``max_episode_steps``: the dm_control task ends its own episodes at the suite's time limit.
+    """
+    for name in NOVELTIES:
+        if env_id(name) not in gym.registry:
+            gym.register(id=env_id(name), entry_point=ENTRY_POINT, kwargs={"novelty": name})
+
+
+def make_control_env(name: str, injection=DEFAULT_INJECTION, **kwargs) -> NovControlEnv:
+    """A :class:`NovControlEnv` for catalogue novelty ``name``; ``kwargs`` go to the env (values, task, ...).
+
+    ``injection`` is one :class:`~otta_lib.schedule.InjectionPoint` (or ``{"episode": k}``/``{"step": n}``) or a
+    sequence of them, one per novelty. Unknown names and bad injection points raise ``ValueError``.
+    """
+    return NovControlEnv(novelty=get_novelty(name), injection=injection, **kwargs)

@@ -1,0 +1,119 @@
+"""Symbolic state of a MiniGrid world: the agent and every object, as a dict and as a fixed-length vector.
+
+WorldCloner (Chapter 6) learns rules over the vector; CBWM (Chapter 7) takes concept labels from the dict.
+
+Contract. The *agent* part is its cell ``(x, y)``, direction (MiniGrid's 0=right, 1=down, 2=left, 3=up) and
+what it carries (type and colour, or nothing). The *front* part is the cell in front of the agent (type,
+colour, state), so a rule can see what a ``forward`` or ``toggle`` meets. *Objects* are every grid cell that is
+not terrain -- keys, balls, boxes, doors, goals; walls and lava are terrain, fixed within an episode and left
+out so the vector stays short. Each object has a type, colour, cell and state (doors: 0 open, 1 closed,
+2 locked, MiniGrid's encoding; other objects 0). Categorical values use MiniGrid's ``OBJECT_TO_IDX`` and
+``COLOR_TO_IDX``; "nothing" is type ``empty``.
+
+The vector has one block of ``(x, y, state)`` per *slot*; a :class:`SymbolicLayout` fixes the slots for an env
+(one per object of each type and colour the env can hold, in any phase). Objects of the same type and colour
+fill their slots in row-major order of their cells; an absent object (carried, used up) is ``(-1, -1, -1)``.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+from minigrid.core.constants import COLOR_TO_IDX, IDX_TO_COLOR, IDX_TO_OBJECT, OBJECT_TO_IDX
+
+TERRAIN = frozenset({"wall", "lava", "floor"})
+AGENT_FEATURES = ("agent_x", "agent_y", "agent_dir", "carrying_type", "carrying_color",
+                  "front_type", "front_color", "front_state")
+SLOT_FEATURES = ("x", "y", "state")
+_EMPTY = OBJECT_TO_IDX["empty"]
+
+
+def _state_of(obj) -> int:
+    return int(obj.encode()[2]) if obj.type == "door" else 0
+
+
+def objects_of(env) -> list[tuple[tuple[int, int], object]]:
+    """Non-terrain objects on the grid, in row-major order of their cells."""
+    grid, found = env.grid, []
+    for y in range(grid.height):
+        for x in range(grid.width):
+            cell = grid.get(x, y)
+            if cell is not None and cell.type not in TERRAIN:
+                found.append(((x, y), cell))
+    return found
+
+
+def symbolic_state(env) -> dict:
+    """The symbolic state of ``env.unwrapped`` as plain Python values (see the module contract)."""
+    env = env.unwrapped
+    carrying = env.carrying
+    front = env.grid.get(*env.front_pos)
+    return {
+        "agent": {"x": int(env.agent_pos[0]), "y": int(env.agent_pos[1]), "dir": int(env.agent_dir),
+                  "carrying": None if carrying is None else {"type": carrying.type, "color": carrying.color}},
+        "front": None if front is None else {"type": front.type, "color": front.color, "state": _state_of(front)},
+        "objects": [{"type": o.type, "color": o.color, "x": x, "y": y, "state": _state_of(o)}
+                    for (x, y), o in objects_of(env)],
+    }
+
+
+@dataclass(frozen=True)
+class SymbolicLayout:
+    """The slots of the fixed-length feature vector: one ``(type, colour)`` per object the env can hold."""
+
+    slots: tuple[tuple[str, str], ...]
+
+    @classmethod
+    def from_envs(cls, envs) -> "SymbolicLayout":
+        """Slots covering every object seen in the given freshly reset envs (the most of each kind in any)."""
+        most = Counter()
+        for env in envs:
+            most |= Counter((o.type, o.color) for _, o in objects_of(env.unwrapped))
+        return cls(tuple(kind for kind in sorted(most) for _ in range(most[kind])))
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        names, seen = list(AGENT_FEATURES), Counter()
+        for kind in self.slots:
+            k = seen[kind]
+            seen[kind] += 1
+            names += [f"{kind[0]}_{kind[1]}_{k}_{f}" for f in SLOT_FEATURES]
+        return tuple(names)
+
+    @property
+    def size(self) -> int:
+        return len(AGENT_FEATURES) + len(SLOT_FEATURES) * len(self.slots)
+
+    def features(self, env) -> np.ndarray:
+        """The state of ``env.unwrapped`` as an ``int32`` vector of length :attr:`size`."""
+        env = env.unwrapped
+        vec = np.full(self.size, -1, dtype=np.int32)
+        carrying, front = env.carrying, env.grid.get(*env.front_pos)
+        vec[:len(AGENT_FEATURES)] = (
+            env.agent_pos[0], env.agent_pos[1], env.agent_dir,
+            OBJECT_TO_IDX[carrying.type] if carrying else _EMPTY, COLOR_TO_IDX[carrying.color] if carrying else 0,
+            OBJECT_TO_IDX[front.type] if front else _EMPTY, COLOR_TO_IDX[front.color] if front else 0,
+            _state_of(front) if front else 0,
+        )
+        free = {}
+        for i, kind in enumerate(self.slots):
+            free.setdefault(kind, []).append(len(AGENT_FEATURES) + len(SLOT_FEATURES) * i)
+        for (x, y), obj in objects_of(env):
+            offsets = free.get((obj.type, obj.color))
+            if not offsets:
+                raise ValueError(f"{obj.type} {obj.color} at {(x, y)} has no slot in this layout; "
+                                 f"slots: {list(self.slots)}")
+            o = offsets.pop(0)
+            vec[o:o + 3] = (x, y, _state_of(obj))
+        return vec
+
+
+def describe_features(vec: np.ndarray, layout: SymbolicLayout) -> dict[str, str | int]:
+    """Readable names for a feature vector (categoricals decoded), for printing rules and debugging."""
+    out = dict(zip(layout.names, (int(v) for v in vec)))
+    for key in ("carrying", "front"):
+        out[f"{key}_type"] = IDX_TO_OBJECT[out[f"{key}_type"]]
+        out[f"{key}_color"] = "-" if out[f"{key}_type"] == "empty" else IDX_TO_COLOR[out[f"{key}_color"]]
+    return out

@@ -1,0 +1,148 @@
+"""Novelty injection that counts globally over vector environments (gymnasium and stable-baselines3).
+
+The original NovGrid counted episodes per worker, so with N workers the novelty arrived N times late and a
+worker could hand back the old task's observation at the switch. Here one :class:`~otta_lib.schedule.PhaseClock`
+lives at the vector level and tells each sub-environment which phase its next episode belongs to.
+
+A sub-environment takes part through the *phased-env protocol*, which :class:`otta_lib.novgrid.NoveltyInjection`
+and the :mod:`otta_lib.control` environments implement:
+
+- ``injection_points``: the schedule (a tuple of :class:`~otta_lib.schedule.InjectionPoint`);
+- ``drive_phase_externally()``: stop counting on its own; each reset then starts phase ``next_phase``;
+- ``next_phase``: a settable ``int`` (gymnasium's ``set_attr`` reaches it through wrappers);
+- ``set_next_phase(phase)``: the same as a method (SB3's ``set_attr`` only sets the outermost wrapper, so the
+  SB3 path calls this through ``env_method``).
+
+Semantics (the same for one env and for N): ``step=n`` switches every sub-environment at its first reset once
+the N environments together have taken ``n`` transitions, counted at vector-step boundaries; ``episode=k``
+switches the episode whose global index is ``k`` and every later one, episodes being numbered in the order they
+start, ties inside a vector step broken by sub-environment index.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from otta_lib.schedule import PhaseClock, as_injection_point
+
+
+def _common_schedule(schedules) -> tuple:
+    schedules = [tuple(as_injection_point(p) for p in s) for s in schedules]
+    if any(s != schedules[0] for s in schedules):
+        raise ValueError(f"sub-environments disagree on their injection schedule: {schedules}")
+    return schedules[0]
+
+
+class _VectorPhaseBook:
+    """The vector-level clock plus what phase each sub-environment is set to start next."""
+
+    def __init__(self, schedule, num_envs: int):
+        self.clock = PhaseClock(schedule)
+        self.num_envs = num_envs
+
+    def start_all(self) -> list[int]:
+        return [self.clock.start_episode() for _ in range(self.num_envs)]
+
+    def start_some(self, indices) -> list[int]:
+        return [self.clock.start_episode() for _ in indices]
+
+
+def _set_obs(batch, index: int, obs) -> None:
+    if isinstance(batch, dict):
+        for key in batch:
+            batch[key][index] = obs[key]
+    elif isinstance(batch, tuple):
+        for part, value in zip(batch, obs):
+            part[index] = value
+    else:
+        batch[index] = obs
+
+
+try:  # stable-baselines3 is a core dependency, but keep gymnasium-only users importable.
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+except ImportError:  # pragma: no cover
+    VecEnvWrapper = object
+
+
+class SB3VecNoveltyInjection(VecEnvWrapper):
+    """Global novelty injection for a stable-baselines3 ``VecEnv`` (Dummy or Subproc) of phased envs.
+
+    SB3 resets a finished sub-environment inside ``step`` before this wrapper sees the ``done``. When that reset
+    started the wrong phase -- only at a switch -- the sub-environment is reset again into the right phase and
+    its observation replaced, so the batch never carries the old task's first observation.
+    """
+
+    def __init__(self, venv):
+        super().__init__(venv)
+        schedule = _common_schedule(venv.get_attr("injection_points"))
+        venv.env_method("drive_phase_externally")
+        self._book = _VectorPhaseBook(schedule, venv.num_envs)
+        self._current = [0] * venv.num_envs  # phase each sub-env would start next, as set there
+
+    def _set_next(self, index: int, phase: int) -> None:
+        if self._current[index] != phase:
+            self.venv.env_method("set_next_phase", phase, indices=[index])
+            self._current[index] = phase
+
+    def reset(self):
+        phases = self._book.start_all()
+        for i, phase in enumerate(phases):
+            self._set_next(i, phase)
+        return self.venv.reset()
+
+    def step_wait(self):
+        obs, rewards, dones, infos = self.venv.step_wait()
+        self._book.clock.record_steps(self.num_envs)
+        done_idx = np.flatnonzero(dones)
+        if len(done_idx):
+            for i, phase in zip(done_idx, self._book.start_some(done_idx)):
+                if phase != self._current[i]:
+                    # The reset inside step started the old phase: start the episode again in the new one.
+                    self._set_next(i, phase)
+                    new_obs, _ = self.venv.env_method("reset", indices=[int(i)])[0]
+                    _set_obs(obs, int(i), new_obs)
+        return obs, rewards, dones, infos
+
+
+import gymnasium as gym  # noqa: E402
+from gymnasium.vector import AutoresetMode, VectorWrapper  # noqa: E402
+
+
+class GymVecNoveltyInjection(VectorWrapper):
+    """Global novelty injection for a gymnasium ``VectorEnv`` (Sync or Async) of phased envs.
+
+    Needs ``autoreset_mode=NEXT_STEP`` (gymnasium's default): a sub-environment that finished in one step is
+    reset in the next, so the phase its next episode belongs to is known, and set, before that reset.
+    """
+
+    def __init__(self, env: gym.vector.VectorEnv):
+        super().__init__(env)
+        mode = env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP)
+        if mode != AutoresetMode.NEXT_STEP:
+            raise ValueError(f"GymVecNoveltyInjection supports autoreset_mode NEXT_STEP only, got {mode!r}")
+        schedule = _common_schedule(env.get_attr("injection_points"))
+        env.call("drive_phase_externally")
+        self._book = _VectorPhaseBook(schedule, env.num_envs)
+        self._current = np.zeros(env.num_envs, dtype=int)
+        self._resetting = np.zeros(env.num_envs, dtype=bool)
+
+    def _set_next(self, wanted: np.ndarray) -> None:
+        if not np.array_equal(wanted, self._current):
+            self.env.set_attr("next_phase", [int(p) for p in wanted])
+            self._current = wanted
+
+    def reset(self, *, seed=None, options=None):
+        self._set_next(np.array(self._book.start_all()))
+        self._resetting[:] = False
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, actions):
+        resetting = np.flatnonzero(self._resetting)
+        if len(resetting):
+            wanted = self._current.copy()
+            wanted[resetting] = self._book.start_some(resetting)
+            self._set_next(wanted)
+        obs, rewards, terminations, truncations, infos = self.env.step(actions)
+        self._book.clock.record_steps(self.num_envs - len(resetting))
+        self._resetting = np.logical_or(terminations, truncations)
+        return obs, rewards, terminations, truncations, infos
