@@ -126,6 +126,16 @@ class GymVecNoveltyInjection(VectorWrapper):
         self._current = np.zeros(env.num_envs, dtype=int)
         self._resetting = np.zeros(env.num_envs, dtype=bool)
 
+    # gymnasium's VectorWrapper does not forward these; the sub-environments' attributes stay reachable.
+    def get_attr(self, name: str):
+        return self.env.get_attr(name)
+
+    def set_attr(self, name: str, values):
+        return self.env.set_attr(name, values)
+
+    def call(self, name: str, *args, **kwargs):
+        return self.env.call(name, *args, **kwargs)
+
     def _set_next(self, wanted: np.ndarray) -> None:
         if not np.array_equal(wanted, self._current):
             self.env.set_attr("next_phase", [int(p) for p in wanted])

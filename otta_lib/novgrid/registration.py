@@ -73,7 +73,9 @@ def make_novgrid_vec_env(novelty: str, num_envs: int, env: str | None = None, si
                          injection_step=None, seed: int | None = None, **env_kwargs) -> GymVecNoveltyInjection:
     """A gymnasium vector env of ``num_envs`` copies whose injection point counts over all of them."""
     point = injection_point(injection, injection_episode, injection_step)
-    modes = {"sync": gym.vector.SyncVectorEnv, "async": gym.vector.AsyncVectorEnv}
+    modes = {"sync": gym.vector.SyncVectorEnv,
+             # MiniGrid's MissionSpace has no shared-memory layout: observations travel through pipes.
+             "async": lambda fns: gym.vector.AsyncVectorEnv(fns, shared_memory=False)}
     if vectorization_mode not in modes:
         raise ValueError(f"unknown vectorization_mode {vectorization_mode!r}; allowed: {sorted(modes)}")
     fns = [_EnvFactory(novelty, env, size, point, env_kwargs) for _ in range(_check_num_envs(num_envs))]
