@@ -442,3 +442,12 @@ def test_wrapping_outside_an_observation_wrapper_is_refused():
 def test_keyed_door_encodes_like_a_minigrid_door():
     door = KeyedDoor("yellow", is_locked=True, key_colors={"blue"})
     assert door.encode() == Door("yellow", is_locked=True).encode()
+
+
+@pytest.mark.parametrize("novelty", ["GoalLocationChange", "DoorNumKeys", "DoorKeyChange"])
+@pytest.mark.parametrize("size", [5, 8])
+def test_grid_novelties_apply_on_every_layout(novelty, size):
+    """Random layouts (door and key positions) never leave a grid novelty unable to apply."""
+    env = make_novgrid_env(novelty, size=size, injection_episode=0)
+    for seed in range(200):
+        env.reset(seed=seed)

@@ -1,8 +1,9 @@
 """NovGrid overhead: steps/s of every registered env before and after injection, against the bare MiniGrid env.
 
 For each id the three variants -- the bare base env (no wrapper), the wrapped env in its source phase and in
-its target phase -- replay the same seeded random action sequence, in interleaved repeats so that machine noise
-hits all three alike; the ratio of medians is what is reported (target: >= 0.95 of the bare env).
+its target phase -- replay the same seeded random action sequence (episodes reset as they end, so reset cost counts), in interleaved repeats
+timed in process CPU time so that machine noise hits all three alike; the ratio of medians is what is reported
+(target: >= 0.95 of the bare env).
 """
 
 from __future__ import annotations
@@ -22,13 +23,14 @@ _NEVER = 10**12
 
 
 def _steps_per_second(env, actions: np.ndarray, seed: int) -> float:
+    """Steps per second of this process's CPU time (less disturbed by other work on a shared machine)."""
     env.reset(seed=seed)
-    start = time.perf_counter()
+    start = time.process_time()
     for action in actions:
         _, _, terminated, truncated, _ = env.step(action)
         if terminated or truncated:
             env.reset()
-    return len(actions) / (time.perf_counter() - start)
+    return len(actions) / (time.process_time() - start)
 
 
 def bench_spec(spec, steps: int, repeats: int, seed: int = 0) -> dict:

@@ -119,9 +119,10 @@ class GoalPosition(Rule):
     def on_reset(self, env, setting):
         if setting == "mirrored":
             old, goal, new = self._target(env)
-            if env.grid.get(*new) is None and tuple(env.agent_pos) != new:
-                env.grid.set(*old, None)
-                env.put_obj(goal, *new)
+            if env.grid.get(*new) is not None or tuple(env.agent_pos) == new:
+                raise ValueError(f"GoalPosition 'mirrored': cell {new} is not free in this {_env_name(env)} layout")
+            env.grid.set(*old, None)
+            env.put_obj(goal, *new)
 
 
 class DoorLocked(Rule):
@@ -194,6 +195,9 @@ class DoorKeysRequired(Rule):
             keys = [(p, k) for p, k in _find(env, Key) if keyed.opens_with(k)]
             if keys and len(keys) < setting:
                 free = _reachable_free_cells(env, keys[0][0])
+                if len(free) < setting - len(keys):
+                    raise ValueError(f"DoorKeysRequired {setting}: no room for {setting - len(keys)} more keys "
+                                     f"beside the key at {keys[0][0]} in {_env_name(env)}")
                 for _ in range(setting - len(keys)):
                     cell = free.pop(env._rand_int(0, len(free)))
                     env.put_obj(Key(keys[0][1].color), *cell)
