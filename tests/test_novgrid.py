@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -451,3 +453,32 @@ def test_grid_novelties_apply_on_every_layout(novelty, size):
     env = make_novgrid_env(novelty, size=size, injection_episode=0)
     for seed in range(200):
         env.reset(seed=seed)
+
+
+@pytest.mark.parametrize("rule_name, bad", [("PickupCommands", 0), ("PickupRadius", 1.5), ("ForwardCells", True),
+                                            ("DoorKeysRequired", -2), ("ActionNoise", 1.5), ("Burden", (2,)),
+                                            ("GoalPosition", "somewhere")])
+def test_bad_rule_settings_are_refused(rule_name, bad):
+    from otta_lib.novgrid import rules
+    from otta_lib.novgrid.catalogue import Novelty
+    custom = Novelty("Custom", "action", "unary", "delta", "a bad setting", getattr(rules, rule_name)(),
+                     getattr(rules, rule_name).default if rule_name != "GoalPosition" else "default", bad, "DoorKey")
+    with pytest.raises(ValueError, match=f"{rule_name}.*{re.escape(repr(bad))}"):
+        make_novgrid_env(custom, "DoorKey", 6, injection_episode=1)
+
+
+def test_ontology_coordinates_are_validated():
+    from otta_lib.novgrid import rules
+    from otta_lib.novgrid.catalogue import Novelty
+    with pytest.raises(ValueError, match="solution_change='sideways' is not one of"):
+        Novelty("Custom", "object", "unary", "sideways", "", rules.ForwardCells(), 1, 2, "DoorKey")
+
+
+def test_an_injection_point_is_required_and_vector_modes_are_checked():
+    from otta_lib.novgrid import make_novgrid_vec_env
+    with pytest.raises(ValueError, match="give exactly one of injection=, injection_episode= or injection_step="):
+        gym.make("NovGrid/DoorKeyChange-6x6-v0")
+    with pytest.raises(ValueError, match="unknown vectorization_mode 'threads'; allowed: \\['async', 'sync'\\]"):
+        make_novgrid_vec_env("DoorKeyChange", 2, size=6, injection_episode=1, vectorization_mode="threads")
+    with pytest.raises(ValueError, match="num_envs must be a positive int, got 0"):
+        make_novgrid_vec_env("DoorKeyChange", 0, size=6, injection_episode=1)

@@ -41,6 +41,11 @@ def _env_name(env) -> str:
     return type(env).__name__
 
 
+def _check_positive_int(name: str, setting) -> None:
+    if isinstance(setting, bool) or not isinstance(setting, int) or setting < 1:
+        raise ValueError(f"{name} must be a positive int, got {setting!r}")
+
+
 class Rule:
     """Base class: a world property. Subclasses set ``kind`` and ``default`` (MiniGrid's own behaviour)."""
 
@@ -177,8 +182,7 @@ class DoorKeysRequired(Rule):
     kind, default = "grid", 1
 
     def check(self, env, setting):
-        if isinstance(setting, bool) or not isinstance(setting, int) or setting < 1:
-            raise ValueError(f"DoorKeysRequired must be a positive int, got {setting!r}")
+        _check_positive_int("DoorKeysRequired", setting)
         locked = [d for _, d in _find(env, Door) if d.is_locked]
         if not locked:
             raise ValueError(f"DoorKeysRequired needs a locked door; {_env_name(env)} has none")
@@ -270,8 +274,7 @@ class PickupCommands(Rule):
     kind, default = "step", 1
 
     def check(self, env, setting):
-        if isinstance(setting, bool) or not isinstance(setting, int) or setting < 1:
-            raise ValueError(f"PickupCommands must be a positive int, got {setting!r}")
+        _check_positive_int("PickupCommands", setting)
 
     def new_episode_state(self):
         return {"count": 0}
@@ -312,8 +315,7 @@ class PickupRadius(Rule):
     kind, default = "step", 1
 
     def check(self, env, setting):
-        if isinstance(setting, bool) or not isinstance(setting, int) or setting < 1:
-            raise ValueError(f"PickupRadius must be a positive int, got {setting!r}")
+        _check_positive_int("PickupRadius", setting)
 
     def step(self, env, setting, state, action, inner):
         if action != Actions.pickup or env.carrying is not None or env.grid.get(*env.front_pos) is not None:
@@ -363,8 +365,7 @@ class ForwardCells(Rule):
     kind, default = "step", 1
 
     def check(self, env, setting):
-        if isinstance(setting, bool) or not isinstance(setting, int) or setting < 1:
-            raise ValueError(f"ForwardCells must be a positive int, got {setting!r}")
+        _check_positive_int("ForwardCells", setting)
 
     def step(self, env, setting, state, action, inner):
         if action == Actions.forward:
