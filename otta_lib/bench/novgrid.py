@@ -1,9 +1,9 @@
 """NovGrid overhead: steps/s of every registered env before and after injection, against the bare MiniGrid env.
 
 For each id the three variants -- the bare base env (no wrapper), the wrapped env in its source phase and in
-its target phase -- replay the same seeded random action sequence (episodes reset as they end, so reset cost counts), in interleaved repeats
-timed in process CPU time so that machine noise hits all three alike; the ratio of medians is what is reported
-(target: >= 0.95 of the bare env).
+its target phase -- replay the same seeded random action sequence (episodes reset as they end, so reset cost counts), taking turns every
+100 steps and timed in process CPU time, so that machine noise hits all three alike; the median over repeats of
+each repeat's ratio is what is reported (target: >= 0.95 of the bare env).
 """
 
 from __future__ import annotations
@@ -22,39 +22,52 @@ TARGET_RATIO = 0.95
 _NEVER = 10**12
 
 
-def _steps_per_second(env, actions: np.ndarray, seed: int) -> float:
-    """Steps per second of this process's CPU time (less disturbed by other work on a shared machine)."""
-    env.reset(seed=seed)
+def _cpu_seconds(env, actions: np.ndarray) -> float:
+    """Process CPU time to play ``actions``, resetting episodes as they end (so reset cost counts)."""
     start = time.process_time()
     for action in actions:
         _, _, terminated, truncated, _ = env.step(action)
         if terminated or truncated:
             env.reset()
-    return len(actions) / (time.process_time() - start)
+    return time.process_time() - start
 
 
-def bench_spec(spec, steps: int, repeats: int, seed: int = 0) -> dict:
+def bench_spec(spec, steps: int, repeats: int, seed: int = 0, chunk: int = 100) -> dict:
+    """Median steps/s of the bare, source-phase and target-phase env, and the median of per-repeat ratios.
+
+    Within a repeat the three variants take turns every ``chunk`` steps (the order rotating), so a slow spell
+    of the shared machine falls on all three alike; each repeat's ratios compare times from the same window.
+    """
     actions = np.random.default_rng(seed).integers(0, 7, size=steps)
     variants = {
         "bare": make_base_env(spec.env, spec.size),
         "pre": make_novgrid_env(spec.novelty, spec.env, spec.size, injection_episode=_NEVER),
         "post": make_novgrid_env(spec.novelty, spec.env, spec.size, injection_episode=0),
     }
-    rates = {name: [] for name in variants}
-    for _ in range(repeats):
-        for name, env in variants.items():
-            rates[name].append(_steps_per_second(env, actions, seed))
-    median = {name: float(np.median(r)) for name, r in rates.items()}
+    names = list(variants)
+    rates = {name: [] for name in names}
+    for repeat in range(repeats):
+        for env in variants.values():
+            env.reset(seed=seed + repeat)
+        elapsed = dict.fromkeys(names, 0.0)
+        for c, start in enumerate(range(0, steps, chunk)):
+            for name in names[c % 3:] + names[:c % 3]:
+                elapsed[name] += _cpu_seconds(variants[name], actions[start:start + chunk])
+        for name in names:
+            rates[name].append(steps / elapsed[name])
+    bare = np.array(rates["bare"])
     return {"id": spec.id, "novelty": spec.novelty, "env": spec.env, "size": spec.size,
-            "bare_steps_per_s": median["bare"], "pre_steps_per_s": median["pre"],
-            "post_steps_per_s": median["post"], "pre_ratio": median["pre"] / median["bare"],
-            "post_ratio": median["post"] / median["bare"]}
+            "bare_steps_per_s": float(np.median(bare)), "pre_steps_per_s": float(np.median(rates["pre"])),
+            "post_steps_per_s": float(np.median(rates["post"])),
+            "pre_ratio": float(np.median(np.array(rates["pre"]) / bare)),
+            "post_ratio": float(np.median(np.array(rates["post"]) / bare))}
 
 
 def _peak_memory_mib(spec, steps: int) -> float:
     tracemalloc.start()
     env = make_novgrid_env(spec.novelty, spec.env, spec.size, injection_episode=0)
-    _steps_per_second(env, np.zeros(steps, dtype=int) + 2, 0)
+    env.reset(seed=0)
+    _cpu_seconds(env, np.zeros(steps, dtype=int) + 2)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     return peak / 2**20
