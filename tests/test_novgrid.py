@@ -482,3 +482,20 @@ def test_an_injection_point_is_required_and_vector_modes_are_checked():
         make_novgrid_vec_env("DoorKeyChange", 2, size=6, injection_episode=1, vectorization_mode="threads")
     with pytest.raises(ValueError, match="num_envs must be a positive int, got 0"):
         make_novgrid_vec_env("DoorKeyChange", 0, size=6, injection_episode=1)
+
+
+def test_a_deep_copy_of_a_wrapped_env_is_independent():
+    import copy
+    env = make_novgrid_env("CrossingBarrier", size=9, injection_episode=0)
+    env.reset(seed=0)
+    twin = copy.deepcopy(env)
+    twin.reset(seed=1)
+    assert unwrapped(twin) is not unwrapped(env) and find(unwrapped(twin), Lava)
+    assert np.array_equal(env.reset(seed=0)[0]["image"], make_novgrid_env(
+        "CrossingBarrier", size=9, injection_episode=0).reset(seed=0)[0]["image"])
+
+
+def test_wrapping_the_same_env_twice_is_refused():
+    env = make_novgrid_env("DoorNumKeys", size=6, injection_episode=1)
+    with pytest.raises(ValueError, match="already wrapped by NoveltyInjection"):
+        NoveltyInjection(env.unwrapped, "GoalLocationChange", InjectionPoint(episode=1))

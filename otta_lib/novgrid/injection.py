@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import types
 from typing import Sequence
 
 import gymnasium as gym
@@ -49,6 +50,9 @@ class NoveltyInjection(gym.Wrapper):
         if env.observation_space != base.observation_space:
             raise ValueError("wrap the MiniGrid env with NoveltyInjection before any observation wrapper "
                              f"(got observation space {env.observation_space})")
+        if hasattr(base, "_novgrid_grid_settings"):
+            raise ValueError("this env is already wrapped by NoveltyInjection; give one NoveltyInjection the whole "
+                             "sequence of novelties instead")
         if isinstance(novelties, (str, Novelty)):
             novelties = [novelties]
         self.novelties = tuple(get_novelty(n) for n in novelties)
@@ -62,6 +66,11 @@ class NoveltyInjection(gym.Wrapper):
         self.phase = None
         self._step_fn = None
         self.symbolic_layout = self._check_and_layout()
+        # Grid rules edit the grid inside generation (NovGrid's "post-novelty _gen_grid"), so the observation
+        # that reset renders is already of the edited grid and nothing is rendered twice. A bound method on the
+        # instance (not a closure) keeps deep copies of the env self-contained.
+        base._novgrid_grid_settings = []
+        base._gen_grid = types.MethodType(_gen_grid_with_novelties, base)
 
     # ------------------------------------------------------------------ phases
     def _settings_per_phase(self) -> list[list[tuple]]:
@@ -111,23 +120,20 @@ class NoveltyInjection(gym.Wrapper):
         phase = self.next_phase if self._external else self._clock.start_episode()
         if not 0 <= phase < len(self._phase_settings):
             raise ValueError(f"phase {phase!r} is out of range 0..{len(self._phase_settings) - 1}")
-        obs, info = self.env.reset(seed=seed, options=options)
         base = self.unwrapped
-        self.phase = phase
         settings = self._phase_settings[phase]
-        grid_rules = [(rule, setting) for rule, setting in settings
-                      if rule.kind == "grid" and not rule.is_default(setting)]
-        for rule, setting in grid_rules:
-            rule.on_reset(base, setting)
-        if grid_rules:
-            obs = base.gen_obs()  # the observation of the edited grid, not of the one generated
+        base._novgrid_grid_settings = [(rule, setting) for rule, setting in settings
+                                       if rule.kind == "grid" and not rule.is_default(setting)]
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.phase = phase
         # Step rules wrap MiniGrid's step, the first novelty outermost; rules at MiniGrid's own setting are left
-        # out, so a source task without step novelties runs at the bare env's speed.
-        step_fn = self.env.step
+        # out, so a source task without step novelties runs MiniGrid's step directly.
+        step_fn = None
         for rule, setting in reversed(settings):
             if rule.kind == "step" and not rule.is_default(setting):
-                step_fn = _bind(rule, base, setting, rule.new_episode_state(), step_fn)
-        self._step_fn = step_fn
+                step_fn = _bind(rule, base, setting, rule.new_episode_state(), step_fn or self.env.step)
+        # Rules compare actions with plain ints: a numpy integer == an IntEnum costs microseconds each time.
+        self._step_fn = self.env.step if step_fn is None else (lambda action, fn=step_fn: fn(int(action)))
         info["phase"], info["novelty_phase"] = self.phase_name, phase
         return obs, info
 
@@ -148,6 +154,12 @@ class NoveltyInjection(gym.Wrapper):
     def symbolic_features(self):
         """The current symbolic state as this env's fixed-length ``int32`` vector."""
         return self.symbolic_layout.features(self.unwrapped)
+
+
+def _gen_grid_with_novelties(env, width, height):
+    type(env)._gen_grid(env, width, height)
+    for rule, setting in env._novgrid_grid_settings:
+        rule.on_reset(env, setting)
 
 
 def _bind(rule, env, setting, state, inner):

@@ -25,12 +25,11 @@ StepFn = Callable[[int], tuple]
 
 
 def _cells(env):
-    grid = env.grid
-    for y in range(grid.height):
-        for x in range(grid.width):
-            cell = grid.get(x, y)
-            if cell is not None:
-                yield (x, y), cell
+    """Occupied cells in row-major order (reads MiniGrid's flat cell list directly: this runs at every reset)."""
+    width = env.grid.width
+    for i, cell in enumerate(env.grid.grid):
+        if cell is not None:
+            yield (i % width, i // width), cell
 
 
 def _find(env, kind):
