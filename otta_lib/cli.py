@@ -43,6 +43,47 @@ def _bench(args) -> int:
     return bench_novgrid(steps=args.steps, repeats=args.repeats, out=args.out, progress=not args.no_progress)
 
 
+def _csv(text: str) -> list[str]:
+    return [t for t in text.split(",") if t]
+
+
+def _seeds(text: str) -> list[int]:
+    try:
+        return [int(t) for t in _csv(text)]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seeds takes comma-separated integers, got {text!r}") from None
+
+
+def _run(args) -> int:
+    from otta_lib.experiments.executors import run_sweep
+    from otta_lib.experiments.presets import sweep
+
+    specs = sweep(args.experiment, args.scale, seeds=args.seeds, agents=args.agents, envs=args.envs)
+    out = args.out or f"data/runs/{args.experiment}/{args.scale}"
+    report = run_sweep(specs, out, executor=args.executor, workers=args.workers, progress=not args.no_progress,
+                       address=args.address)
+    print(f"{args.experiment} at {args.scale} scale into {out}: {report}")
+    return 1 if report.failed else 0
+
+
+def _validate(args) -> int:
+    from pathlib import Path
+
+    from otta_lib.experiments.storage import read_manifest, read_shard
+
+    shards = sorted(Path(args.dir).glob("*.parquet"))
+    if not shards:
+        print(f"{args.dir}: no shards")
+        return 1
+    for path in shards:
+        table = read_shard(path)
+        manifest = read_manifest(path.parent, path.stem)
+        if manifest is None or manifest.get("status") != "finished":
+            raise ValueError(f"{path}: no finished manifest beside it")
+        print(f"{path.name}: {len(table)} episodes, ok")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="otta", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -59,6 +100,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="data/bench/novgrid.json")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_bench)
+    p = sub.add_parser("run", help="run an experiment's sweep (finished runs are skipped)")
+    p.add_argument("experiment")
+    p.add_argument("--scale", default="small", help="smoke, small or paper")
+    p.add_argument("--executor", default="serial", help="serial, process or ray")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--address", default=None, help="a Ray cluster address (with --executor ray)")
+    p.add_argument("--seeds", type=_seeds, default=None, help="e.g. 0,1,2 (replaces the preset's seeds)")
+    p.add_argument("--agents", type=_csv, default=None)
+    p.add_argument("--envs", type=_csv, default=None, help="novelty names, e.g. DoorKeyChange")
+    p.add_argument("--out", default=None, help="default: data/runs/EXPERIMENT/SCALE")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_run)
+    p = sub.add_parser("validate", help="check every shard and manifest in a run folder")
+    p.add_argument("dir")
+    p.set_defaults(func=_validate)
     return parser
 
 

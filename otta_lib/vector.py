@@ -79,6 +79,11 @@ class SB3VecNoveltyInjection(VecEnvWrapper):
         self._book = _VectorPhaseBook(schedule, venv.num_envs)
         self._current = [0] * venv.num_envs  # phase each sub-env would start next, as set there
 
+    @property
+    def phase(self) -> int:
+        """The phase of the most recently started episode (0 until the first injection point is reached)."""
+        return self._book.clock.phase
+
     def _set_next(self, index: int, phase: int) -> None:
         if self._current[index] != phase:
             self.venv.env_method("set_next_phase", phase, indices=[index])

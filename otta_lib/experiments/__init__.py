@@ -1,0 +1,1 @@
+"""Run specs, scale presets, the runner, executors and result storage."""

@@ -1,0 +1,57 @@
+"""Each experiment's sweep at each scale: ``smoke`` (CI plumbing), ``small`` (this 2-core machine), ``paper``.
+
+``paper`` is the thesis's configuration (appendix: PPO Configuration; Environment Details: DoorKeyChange 8×8,
+5M steps before and 3M after the novelty; 10 seeds × 5 parallel envs on MiniGrid). ``small`` keeps the task and
+the agent but shrinks the grid to 5×5, where PPO converges on the source task in about 10^5 steps here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from otta_lib.experiments.spec import SCALES, RunSpec
+
+_NOVGRID = {
+    "smoke": dict(size=5, pre_steps=1024, post_steps=1024, n_envs=2, eval_every=1024, eval_episodes=1,
+                  max_episode_steps=50, agent_kwargs={"n_steps": 256, "batch_size": 128, "n_epochs": 2},
+                  seeds=(0, 1)),
+    "small": dict(size=5, pre_steps=200_000, post_steps=200_000, n_envs=4, eval_every=20_000, eval_episodes=5,
+                  agent_kwargs={"n_steps": 512}, seeds=(0, 1, 2, 3, 4)),
+    "paper": dict(size=8, pre_steps=5_000_000, post_steps=3_000_000, n_envs=5, eval_every=100_000,
+                  eval_episodes=10, agent_kwargs={}, seeds=tuple(range(10))),
+}
+
+
+def novgrid_sweep(scale: str) -> list[RunSpec]:
+    """Chapter 3's study: PPO through DoorKeyChange on the two-key DoorKey."""
+    preset = dict(_NOVGRID[scale])
+    seeds = preset.pop("seeds")
+    return [RunSpec(experiment="novgrid", novelty="DoorKeyChange", agent="ppo", seed=s, scale=scale, **preset)
+            for s in seeds]
+
+
+EXPERIMENTS = {"novgrid": novgrid_sweep}
+
+
+def sweep(experiment: str, scale: str, seeds=None, agents=None, envs=None) -> list[RunSpec]:
+    """The preset sweep of ``experiment`` at ``scale``, optionally narrowed (or re-seeded) by the filters.
+
+    ``seeds`` replaces the preset's seeds; ``agents`` and ``envs`` (novelty names) keep only matching specs.
+    """
+    if experiment not in EXPERIMENTS:
+        raise ValueError(f"unknown experiment {experiment!r}; allowed: {sorted(EXPERIMENTS)}")
+    if scale not in SCALES:
+        raise ValueError(f"unknown scale {scale!r}; allowed: {list(SCALES)}")
+    specs = EXPERIMENTS[experiment](scale)
+    if seeds is not None:
+        template = {(s.novelty, s.env, s.agent): s for s in specs}
+        specs = [replace(t, seed=seed) for t in template.values() for seed in seeds]
+    for name, allowed in (("agent", agents), ("novelty", envs)):
+        if allowed is None:
+            continue
+        known = {getattr(s, name) for s in specs}
+        unknown = set(allowed) - known
+        if unknown:
+            raise ValueError(f"unknown {name}s {sorted(unknown)} for {experiment}; allowed: {sorted(known)}")
+        specs = [s for s in specs if getattr(s, name) in allowed]
+    return specs

@@ -1,0 +1,147 @@
+"""``run(spec)``: train an agent through the novelty schedule and record every episode.
+
+Training episodes come from the SB3 rollouts (all sub-envs, counted globally); evaluation episodes are played by
+the current policy in a separate env of the current phase, every ``spec.eval_every`` steps and once as soon as
+the first post-novelty episode starts -- before any update on post-novelty data.
+"""
+
+from __future__ import annotations
+
+import time
+import traceback
+
+import numpy as np
+import pandas as pd
+import torch
+from stable_baselines3.common.callbacks import BaseCallback
+
+from otta_lib.agents.ppo import flat_image_wrappers, make_ppo
+from otta_lib.experiments import storage
+from otta_lib.experiments.spec import RunSpec
+from otta_lib.novgrid import make_novgrid_env, make_novgrid_sb3_vec_env
+
+_EVAL_SEED_OFFSET = 1_000_003  # evaluation envs draw layouts apart from the training envs
+
+
+class EpisodeRecorder(BaseCallback):
+    """Records one row per finished training episode, and runs the evaluations, while SB3 learns."""
+
+    def __init__(self, spec: RunSpec, eval_env, progress: bool):
+        super().__init__()
+        self.spec, self.eval_env = spec, eval_env
+        self.rows: list[dict] = []
+        self.start = time.perf_counter()
+        self._returns = np.zeros(spec.n_envs)
+        self._lengths = np.zeros(spec.n_envs, dtype=np.int64)
+        self._episodes = 0
+        self._evals = 0
+        self._next_eval = spec.eval_every or None
+        self._evaluated_post = False
+        self._minibatches = spec.agent_config().minibatches_per_epoch(spec.n_envs)
+        self._bar = None
+        if progress:
+            from tqdm.auto import tqdm
+            self._bar = tqdm(total=spec.total_steps, desc=spec.run_id, unit="step", leave=False)
+
+    @property
+    def policy_updates(self) -> int:
+        """Gradient steps so far: SB3 counts epochs in ``_n_updates``; each epoch is several minibatches."""
+        return int(self.model._n_updates) * self._minibatches
+
+    def _row(self, phase, ret, length, evaluation, mode, episode):
+        return {"episode": episode, "env_step": int(self.num_timesteps), "phase": phase, "ret": float(ret),
+                "length": int(length), "policy_updates": self.policy_updates,
+                "wall_s": time.perf_counter() - self.start, "eval": evaluation, "eval_mode": mode}
+
+    def _on_step(self) -> bool:
+        rewards, dones, infos = self.locals["rewards"], self.locals["dones"], self.locals["infos"]
+        self._returns += rewards
+        self._lengths += 1
+        for i in np.flatnonzero(dones):
+            self.rows.append(self._row(infos[i]["phase"], self._returns[i], self._lengths[i], False, "",
+                                       self._episodes))
+            self._episodes += 1
+            self._returns[i], self._lengths[i] = 0.0, 0
+        current = self.training_env.phase
+        if current > 0 and not self._evaluated_post:
+            self._evaluated_post = True
+            self._evaluate(current)
+        if self._next_eval is not None and self.num_timesteps >= self._next_eval:
+            self._next_eval += self.spec.eval_every
+            self._evaluate(current)
+        if self._bar is not None:
+            self._bar.update(self.spec.n_envs)
+        return True
+
+    def _evaluate(self, phase: int) -> None:
+        for mode in ("deterministic", "stochastic"):
+            for _ in range(self.spec.eval_episodes):
+                self.eval_env.get_wrapper_attr("set_next_phase")(phase)
+                obs, info = self.eval_env.reset(seed=self.spec.seed + _EVAL_SEED_OFFSET + self._evals)
+                done, ret, length = False, 0.0, 0
+                while not done:
+                    action, _ = self.model.predict(obs, deterministic=mode == "deterministic")
+                    obs, reward, terminated, truncated, _ = self.eval_env.step(action)
+                    ret, length, done = ret + reward, length + 1, terminated or truncated
+                self.rows.append(self._row(info["phase"], ret, length, True, mode, self._evals))
+                self._evals += 1
+
+    def _on_training_end(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+    def table(self) -> pd.DataFrame:
+        spec = self.spec
+        table = pd.DataFrame(self.rows, columns=["episode", "env_step", "phase", "ret", "length", "policy_updates",
+                                                 "wall_s", "eval", "eval_mode"])
+        meta = {"run_id": spec.run_id, "experiment": spec.experiment, "env_id": spec.env_id,
+                "novelty": spec.novelty, "agent": spec.agent, "seed": spec.seed, "scale": spec.scale}
+        for column, value in meta.items():
+            table[column] = value
+        table = table.astype({c: t for c, t in storage.COLUMNS.items() if t != "object"})
+        return table[list(storage.COLUMNS)]
+
+
+def _env_kwargs(spec: RunSpec) -> dict:
+    return {} if spec.max_episode_steps is None else {"max_steps": spec.max_episode_steps}
+
+
+def train(spec: RunSpec, progress: bool = True) -> pd.DataFrame:
+    """Train ``spec``'s agent through its novelty and return the episode table (not stored)."""
+    torch.set_num_threads(1)  # one core per run, so N workers fit N cores and results don't depend on threads
+    venv = make_novgrid_sb3_vec_env(spec.novelty, spec.n_envs, spec.env, spec.size, injection_step=spec.pre_steps,
+                                    wrappers=flat_image_wrappers(), **_env_kwargs(spec))
+    eval_env = make_novgrid_env(spec.novelty, spec.env, spec.size, injection_step=spec.pre_steps,
+                                **_env_kwargs(spec))
+    eval_env.drive_phase_externally()
+    for wrapper in flat_image_wrappers():
+        eval_env = wrapper(eval_env)
+    model = make_ppo(venv, spec.agent_config(), spec.seed)
+    recorder = EpisodeRecorder(spec, eval_env, progress)
+    try:
+        model.learn(total_timesteps=spec.total_steps, callback=recorder)
+    finally:
+        venv.close()
+    return recorder.table()
+
+
+def run(spec: RunSpec, out_dir, progress: bool = True) -> str:
+    """Train and store one run: its shard and manifest on success, a manifest with the traceback on failure.
+
+    Returns the status, ``"finished"`` or ``"failed"``; never raises for a failure inside training, so a sweep
+    goes on with the other runs.
+    """
+    start = time.perf_counter()
+    manifest = {"run_id": spec.run_id, "spec": spec.as_dict(), "spec_hash": spec.spec_hash,
+                **storage.provenance()}
+    try:
+        table = train(spec, progress=progress)
+        storage.write_run(out_dir, spec.run_id, table, {**manifest, "status": "finished",
+                                                        "wall_s": time.perf_counter() - start,
+                                                        "episodes": int(len(table))})
+        return "finished"
+    except Exception:  # noqa: BLE001 -- recorded, reported by the sweep
+        storage.write_manifest(out_dir, spec.run_id, {**manifest, "status": "failed",
+                                                      "wall_s": time.perf_counter() - start,
+                                                      "traceback": traceback.format_exc()})
+        return "failed"

@@ -1,0 +1,93 @@
+"""What one run is: a :class:`RunSpec`, validated on construction, with a stable id and hash."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+
+from otta_lib.agents.ppo import PPOConfig
+from otta_lib.novgrid import get_novelty, make_base_env
+from otta_lib.novgrid.registration import NovGridSpec
+
+SCALES = ("smoke", "small", "paper")
+AGENTS = {"ppo": PPOConfig}
+
+
+def _positive_int(name, value, minimum=1):
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"RunSpec.{name} must be an int >= {minimum}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One training run through a novelty.
+
+    The agent trains ``pre_steps`` env steps on the source task; the novelty is injected at global step
+    ``pre_steps`` (taking effect at each sub-env's next reset) and training goes on for ``post_steps`` more.
+    Every ``eval_every`` steps, and once right at the injection (before any post-novelty update, which is what
+    resilience and one-shot performance need), the current policy plays ``eval_episodes`` deterministic and as
+    many stochastic episodes in an env of the current phase, without learning.
+    """
+
+    experiment: str
+    novelty: str
+    size: int
+    pre_steps: int
+    post_steps: int
+    seed: int = 0
+    scale: str = "small"
+    env: str | None = None
+    agent: str = "ppo"
+    agent_kwargs: dict = field(default_factory=dict)
+    n_envs: int = 1
+    eval_every: int = 0
+    eval_episodes: int = 5
+    max_episode_steps: int | None = None
+
+    def __post_init__(self):
+        if not isinstance(self.experiment, str) or not self.experiment:
+            raise ValueError(f"RunSpec.experiment must be a non-empty name, got {self.experiment!r}")
+        novelty = get_novelty(self.novelty)
+        object.__setattr__(self, "env", self.env or novelty.default_env)
+        make_base_env(self.env, self.size)  # validates env name and size with a clear error
+        if self.scale not in SCALES:
+            raise ValueError(f"unknown scale {self.scale!r}; allowed: {list(SCALES)}")
+        if self.agent not in AGENTS:
+            raise ValueError(f"unknown agent {self.agent!r}; allowed: {sorted(AGENTS)}")
+        self.agent_config()  # validates the hyper-parameters
+        _positive_int("pre_steps", self.pre_steps)
+        _positive_int("post_steps", self.post_steps)
+        _positive_int("seed", self.seed, minimum=0)
+        _positive_int("n_envs", self.n_envs)
+        _positive_int("eval_every", self.eval_every, minimum=0)
+        _positive_int("eval_episodes", self.eval_episodes, minimum=0)
+        if self.max_episode_steps is not None:
+            _positive_int("max_episode_steps", self.max_episode_steps)
+
+    def agent_config(self) -> PPOConfig:
+        return AGENTS[self.agent].from_dict(dict(self.agent_kwargs))
+
+    @property
+    def env_id(self) -> str:
+        return NovGridSpec(self.novelty, self.env, self.size).id
+
+    @property
+    def total_steps(self) -> int:
+        return self.pre_steps + self.post_steps
+
+    @property
+    def run_id(self) -> str:
+        return f"{self.novelty}-{self.env}-{self.size}x{self.size}-{self.agent}-seed{self.seed}"
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    @property
+    def spec_hash(self) -> str:
+        """Changes whenever anything that could change the result changes (used to skip finished runs)."""
+        return hashlib.sha256(json.dumps(self.as_dict(), sort_keys=True).encode()).hexdigest()[:16]
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "RunSpec":
+        return cls(**values)

@@ -1,0 +1,146 @@
+"""Run specs, the PPO runner, storage and sweeps: determinism, resume, atomicity, executors, bad input."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pandas as pd
+import pytest
+
+from otta_lib.experiments import executors, storage
+from otta_lib.experiments.presets import sweep
+from otta_lib.experiments.runner import run, train
+from otta_lib.experiments.spec import RunSpec
+
+SMOKE = sweep("novgrid", "smoke")[0]
+
+
+@pytest.fixture(scope="module")
+def smoke_table():
+    return train(SMOKE, progress=False)
+
+
+def test_same_spec_same_table(smoke_table):
+    again = train(SMOKE, progress=False)
+    pd.testing.assert_frame_equal(smoke_table.drop(columns="wall_s"), again.drop(columns="wall_s"))
+
+
+def test_table_has_the_schema_and_both_phases(smoke_table):
+    storage.validate_table(smoke_table, "smoke")
+    train_rows = smoke_table[~smoke_table["eval"]]
+    assert set(train_rows["phase"]) == {"pre", "post"}
+    assert train_rows["env_step"].is_monotonic_increasing and train_rows["policy_updates"].is_monotonic_increasing
+    # episodes that ended before the injection step are all pre-novelty
+    assert (train_rows[train_rows["env_step"] <= SMOKE.pre_steps]["phase"] == "pre").all()
+    assert set(smoke_table[smoke_table["eval"]]["eval_mode"]) == {"deterministic", "stochastic"}
+
+
+def test_the_pre_novelty_policy_is_evaluated_right_at_the_injection(smoke_table):
+    evals = smoke_table[smoke_table["eval"]]
+    first_post = evals[evals["phase"] == "post"].iloc[0]
+    rollout = SMOKE.agent_config().n_steps * SMOKE.n_envs
+    assert SMOKE.pre_steps <= first_post["env_step"] < SMOKE.pre_steps + rollout
+    last_pre_train = smoke_table[(~smoke_table["eval"]) & (smoke_table["phase"] == "pre")].iloc[-1]
+    assert first_post["policy_updates"] == last_pre_train["policy_updates"]  # no post-novelty update yet
+
+
+@pytest.mark.parametrize("change, match", [
+    ({"scale": "huge"}, "unknown scale 'huge'; allowed"),
+    ({"agent": "dqn"}, "unknown agent 'dqn'; allowed"),
+    ({"pre_steps": -5}, "pre_steps must be an int >= 1, got -5"),
+    ({"seed": 1.5}, "seed must be an int >= 0, got 1.5"),
+    ({"agent_kwargs": {"lr": 1e-3}}, "unknown PPO hyper-parameters \\['lr'\\]"),
+    ({"novelty": "Nope"}, "unknown novelty 'Nope'"),
+    ({"size": 4}, "size >= 5, got size=4"),
+])
+def test_bad_specs_are_refused(change, match):
+    with pytest.raises(ValueError, match=match):
+        replace(SMOKE, **change)
+
+
+def test_bad_sweep_requests_are_refused():
+    with pytest.raises(ValueError, match="unknown experiment 'chess'"):
+        sweep("chess", "small")
+    with pytest.raises(ValueError, match="unknown scale 'big'"):
+        sweep("novgrid", "big")
+    with pytest.raises(ValueError, match="unknown agents \\['sac'\\]"):
+        sweep("novgrid", "smoke", agents=["sac"])
+    with pytest.raises(ValueError, match="unknown executor 'threads'"):
+        executors.run_sweep([SMOKE], "/tmp/unused", executor="threads")
+
+
+def test_paper_preset_is_the_thesis_configuration():
+    spec = sweep("novgrid", "paper")[0]
+    assert (spec.size, spec.pre_steps, spec.post_steps, spec.n_envs) == (8, 5_000_000, 3_000_000, 5)
+    assert len(sweep("novgrid", "paper")) == 10
+    config = spec.agent_config()
+    assert (config.learning_rate, config.n_steps, config.batch_size, config.n_epochs) == (0.00075, 2048, 256, 4)
+
+
+def test_a_failed_run_leaves_a_traceback_and_no_shard(tmp_path, monkeypatch):
+    import otta_lib.experiments.runner as runner
+
+    def explode(spec, progress):
+        raise RuntimeError("boom")
+    monkeypatch.setattr(runner, "train", explode)
+    assert run(SMOKE, tmp_path, progress=False) == "failed"
+    assert not storage.shard_path(tmp_path, SMOKE.run_id).exists()
+    manifest = storage.read_manifest(tmp_path, SMOKE.run_id)
+    assert manifest["status"] == "failed" and "boom" in manifest["traceback"]
+    assert not storage.is_finished(tmp_path, SMOKE)
+
+
+def test_a_write_killed_half_way_leaves_nothing(tmp_path, monkeypatch, smoke_table):
+    def half_write(self, path, **kwargs):
+        open(path, "wb").write(b"PAR1 half a file")
+        raise KeyboardInterrupt
+    monkeypatch.setattr(pd.DataFrame, "to_parquet", half_write)
+    with pytest.raises(KeyboardInterrupt):
+        storage.write_run(tmp_path, SMOKE.run_id, smoke_table, {"status": "finished"})
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_sweep_resumes_and_retries_only_what_is_unfinished(tmp_path, monkeypatch, smoke_table):
+    import otta_lib.experiments.executors as ex
+
+    specs = [replace(SMOKE, seed=s) for s in range(3)]
+    calls = []
+
+    def fake_run(spec, out_dir, progress=True):
+        calls.append(spec.seed)
+        if spec.seed == 1 and calls.count(1) == 1:
+            storage.write_manifest(out_dir, spec.run_id, {"status": "failed", "spec_hash": spec.spec_hash})
+            return "failed"
+        table = smoke_table.assign(run_id=spec.run_id, seed=spec.seed)
+        storage.write_run(out_dir, spec.run_id, table, {"status": "finished", "spec_hash": spec.spec_hash})
+        return "finished"
+    monkeypatch.setattr(ex, "run", fake_run)
+    first = ex.run_sweep(specs, tmp_path, progress=False)
+    assert (sorted(first.finished), first.failed) == (sorted([specs[0].run_id, specs[2].run_id]), [specs[1].run_id])
+    second = ex.run_sweep(specs, tmp_path, progress=False)
+    assert second.finished == [specs[1].run_id] and len(second.skipped) == 2
+    assert calls == [0, 1, 2, 1]
+    # a changed spec (another hash) is not "finished" any more
+    assert not storage.is_finished(tmp_path, replace(specs[0], post_steps=2048))
+
+
+def test_serial_and_process_executors_write_the_same_shards(tmp_path):
+    specs = sweep("novgrid", "smoke")
+    executors.run_sweep(specs, tmp_path / "serial", executor="serial", progress=False)
+    report = executors.run_sweep(specs, tmp_path / "process", executor="process", workers=2, progress=False)
+    assert not report.failed
+    for spec in specs:
+        a = storage.read_shard(storage.shard_path(tmp_path / "serial", spec.run_id))
+        b = storage.read_shard(storage.shard_path(tmp_path / "process", spec.run_id))
+        pd.testing.assert_frame_equal(a.drop(columns="wall_s"), b.drop(columns="wall_s"))
+
+
+def test_corrupt_and_incomplete_shards_are_named(tmp_path, smoke_table):
+    bad = tmp_path / "broken.parquet"
+    bad.write_bytes(b"not parquet")
+    with pytest.raises(ValueError, match="broken.parquet: not a readable Parquet shard"):
+        storage.read_shard(bad)
+    partial = tmp_path / "partial.parquet"
+    smoke_table.drop(columns=["ret"]).to_parquet(partial)
+    with pytest.raises(ValueError, match="partial.parquet: episode table lacks columns \\['ret'\\]"):
+        storage.read_shard(partial)
