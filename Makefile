@@ -4,7 +4,10 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test bench lock clean
+SCALE ?= small
+WORKERS ?= 2
+
+.PHONY: setup test bench lock clean reproduce site
 
 setup: $(STAMP)
 
@@ -16,8 +19,22 @@ $(STAMP): environment.lock pyproject.toml
 	$(PY) -m ipykernel install --sys-prefix --name python3 --display-name "Python 3 (otta)" >/dev/null
 	touch $@
 
-test: $(STAMP)
-	$(PY) -m pytest -q
+# The site test drives Debian's headless Chromium; installed once, as root (this project's machines are).
+CHROMIUM := /usr/bin/chromium
+$(CHROMIUM):
+	apt-get update -qq && apt-get install -y -qq chromium >/dev/null
+
+# pytest (unit, behaviour, smoke end-to-end, site) and nbval on the committed notebooks (cells marked
+# NBVAL_CHECK_OUTPUT are compared with their committed outputs).
+test: $(STAMP) $(CHROMIUM)
+	$(PY) -m pytest -q --nbval-lax -p no:cacheprovider tests notebooks
+
+# Regenerate every chapter at $(SCALE) from data/runs/, training only the runs that are missing.
+reproduce: $(STAMP)
+	$(VENV)/bin/otta reproduce --scale $(SCALE) --executor process --workers $(WORKERS)
+
+site: $(STAMP)
+	$(VENV)/bin/otta site
 
 bench: $(STAMP)
 	$(VENV)/bin/otta bench novgrid

@@ -84,6 +84,30 @@ def _validate(args) -> int:
     return 0
 
 
+def _report(args) -> int:
+    from otta_lib.reports import execute_notebook
+
+    path = execute_notebook(args.chapter, args.scale, reps=args.reps, progress=not args.no_progress)
+    print(f"executed {path}")
+    return 0
+
+
+def _reproduce(args) -> int:
+    from otta_lib.reports import reproduce
+
+    reproduce(args.scale, executor=args.executor, workers=args.workers, reps=args.reps,
+              progress=not args.no_progress)
+    return 0
+
+
+def _site(args) -> int:
+    from otta_lib.site import build_site
+
+    pages = build_site(args.out)
+    print(f"built {len(pages)} chapter pages: {[str(p) for p in pages]}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="otta", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -112,6 +136,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="default: data/runs/EXPERIMENT/SCALE")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_run)
+    p = sub.add_parser("report", help="execute a chapter notebook with papermill (from the stored runs)")
+    p.add_argument("chapter")
+    p.add_argument("--scale", default="small")
+    p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples (50000 for the paper)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_report)
+    p = sub.add_parser("reproduce", help="every chapter: run missing shards, then execute its notebook")
+    p.add_argument("--scale", default="small")
+    p.add_argument("--executor", default="serial")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--reps", type=int, default=2000)
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_reproduce)
+    p = sub.add_parser("site", help="build the static HTML site of the executed notebooks into site/")
+    p.add_argument("--out", default=None)
+    p.set_defaults(func=_site)
     p = sub.add_parser("validate", help="check every shard and manifest in a run folder")
     p.add_argument("dir")
     p.set_defaults(func=_validate)

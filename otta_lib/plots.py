@@ -8,10 +8,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import matplotlib
-
-matplotlib.use("Agg")  # files, not windows: notebooks show the saved figure objects inline all the same
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
 STYLE = {
     "figure.dpi": 110, "savefig.dpi": 150, "font.size": 10, "axes.titlesize": 11, "axes.labelsize": 10,
@@ -33,8 +31,9 @@ def save(fig, name: str, figures_dir="figures") -> list[Path]:
     figures_dir = Path(figures_dir)
     figures_dir.mkdir(parents=True, exist_ok=True)
     paths = [figures_dir / f"{name}.{ext}" for ext in ("pdf", "png")]
-    for path in paths:
-        fig.savefig(path, bbox_inches="tight")
+    # No creation dates or version stamps: a regenerated figure is byte-identical when nothing changed.
+    fig.savefig(paths[0], bbox_inches="tight", metadata={"CreationDate": None, "Producer": None, "Creator": None})
+    fig.savefig(paths[1], bbox_inches="tight", metadata={"Software": None})
     return paths
 
 
@@ -107,5 +106,5 @@ def metric_illustration(x, y, injection: float, *, pre_max: float, post_no_adapt
         ax.text((injection + adapted_at) / 2, level, "adaptive efficiency", color=PALETTE[5], ha="center",
                 va="bottom")
     ax.set(title=title, xlabel=xlabel, ylabel=ylabel)
-    ax.legend(loc="lower left", fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     return fig

@@ -1,0 +1,308 @@
+"""OTTA metrics against hand-computed values on synthetic curves, the undefined cases, bad input, and
+property tests: invariance to row order and to shifting the whole run in time."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from otta_lib import metrics as M
+
+L = 10  # episode length of the synthetic runs
+
+
+def make_table(pre, post, *, length=L, updates_per_episode=2, update_every=1, evals=(), post_phase="post"):
+    """One run: training episodes with returns ``pre`` then ``post``, each ``length`` steps; cumulative
+    ``policy_updates`` grows by ``updates_per_episode`` every ``update_every`` episodes. ``evals`` are
+    (after_training_episode_index, phase, mode, returns) batches logged at that episode's env_step."""
+    rows, step, updates = [], 0, 0
+    for i, (phase, r) in enumerate([("pre", r) for r in pre] + [(post_phase, r) for r in post]):
+        step += length
+        if (i + 1) % update_every == 0:
+            updates += updates_per_episode
+        rows.append(dict(episode=i, env_step=step, phase=phase, ret=float(r), length=length,
+                         policy_updates=updates, eval=False, eval_mode=""))
+    train = pd.DataFrame(rows)
+    ev_rows = []
+    for k, (after, phase, mode, rets) in enumerate(evals):
+        src = train.iloc[after]
+        for j, r in enumerate(rets):
+            ev_rows.append(dict(episode=10_000 + 100 * k + j, env_step=src.env_step, phase=phase, ret=float(r),
+                                length=length, policy_updates=src.policy_updates, eval=True, eval_mode=mode))
+    table = pd.concat([train, pd.DataFrame(ev_rows)], ignore_index=True) if ev_rows else train
+    for col, val in dict(run_id="r0", experiment="x", env_id="NovGrid/DoorKey", novelty="DoorKeyChange",
+                         agent="ppo", seed=0, scale="smoke", wall_s=0.0).items():
+        table[col] = val
+    return table
+
+
+# pre: 10 failures then 10 successes; post: 5 failures then 25 successes
+PRE = [0.0] * 10 + [1.0] * 10
+POST = [0.0] * 5 + [1.0] * 25
+
+
+@pytest.fixture
+def run():
+    return make_table(PRE, POST)
+
+
+# ---------------------------------------------------------------------------------------------- hand-computed
+
+
+def test_injection_step_is_end_of_last_pre_training_episode(run):
+    assert M.injection_step(run) == 200  # 20 pre episodes x 10 steps
+
+
+def test_adaptive_efficiency_trailing_window(run):
+    # Asymptote = 1.0, level 0.95: the trailing 10-episode mean is 1.0 first at post episode 15 (episodes
+    # 6..15 all successes), which ends at 200 + 15*10 = 350. A centred window would stop 5 episodes early.
+    assert M.adaptive_efficiency(run) == 150
+    # with a 1-episode window it is the first success, post episode 6
+    assert M.adaptive_efficiency(run, window=1) == 60
+    # min_periods=1 lets the partial (expanding) window count: after 5 failures it stays below 0.95 until the
+    # 10-window holds successes only, so the answer is the same here
+    assert M.adaptive_efficiency(run, min_periods=1) == 150
+    # ... but it does change the answer when the very first episodes succeed
+    lucky = make_table(PRE, [1.0] + [0.0] * 9 + [1.0] * 20)
+    assert M.adaptive_efficiency(lucky, min_periods=1) == 10
+    assert M.adaptive_efficiency(lucky) == 200
+
+
+def test_update_efficiency(run):
+    # 2 updates per episode: 40 at injection, 70 at post episode 15
+    assert M.update_efficiency(run) == 30
+
+
+def test_convergence_efficiency(run):
+    # pre curve: trailing mean reaches 0.95 at pre episode 20 (env_step 200), run starts at 0
+    assert M.convergence_efficiency(run) == 200
+    assert M.convergence_efficiency(run, window=1) == 110
+
+
+def test_asymptotic_and_baseline(run):
+    assert M.asymptotic_performance(run) == 1.0
+    assert M.asymptotic_performance(run, baseline=0.25) == 0.75
+    assert M.asymptotic_performance(run, phase="pre", last_n=20) == 0.5
+
+
+def test_transfer_auc_eq_4_1(run):
+    # 1/2 (max smoothed source = 1.0  +  mean of the 30 post returns = 25/30)
+    assert M.transfer_auc(run) == pytest.approx(0.5 * (1.0 + 25 / 30))
+    # a source curve that never has 10 successes in a row: max of the 10-mean is 0.5
+    t = make_table([0, 1] * 10, POST)
+    assert M.transfer_auc(t) == pytest.approx(0.5 * (0.5 + 25 / 30))
+    assert M.transfer_auc(t, window=1) == pytest.approx(0.5 * (1.0 + 25 / 30))
+
+
+def test_one_shot(run):
+    assert M.one_shot_performance(run) == 0.0  # second post episode
+    assert M.one_shot_performance(run, after_episodes=5) == 1.0  # sixth post episode
+    t = make_table(PRE, POST, evals=[(20, "post", "deterministic", [0.2, 0.4])])  # after first post episode
+    assert M.one_shot_performance(t, episodes="eval") == pytest.approx(0.3)
+
+
+def test_resilience_train_fallback():
+    # updates after episodes 3, 7, ..., 19, 23: post episodes 20-22 still run the pre-novelty policy, so
+    # Q = mean(0.3, 0.6, 0.0) = 0.3 and P = 1.0 (max of the 10-episode mean before injection)
+    t = make_table(PRE, [0.3, 0.6, 0.0] + [1.0] * 27, update_every=4)
+    assert M.resilience(t) == pytest.approx(0.7)
+    assert M.resilience(t, max_episodes=2) == pytest.approx(1.0 - 0.45)
+    # updates after every episode: only the first post episode is (nearly) unadapted
+    t = make_table(PRE, [0.3, 0.6] + [1.0] * 28)
+    assert M.resilience(t) == pytest.approx(0.7)
+
+
+def test_resilience_prefers_pre_novelty_eval_in_post_env():
+    t = make_table(PRE, POST, evals=[(19, "pre", "deterministic", [1.0, 1.0]),
+                                     (19, "post", "deterministic", [0.1, 0.3])])
+    assert M.resilience(t) == pytest.approx(1.0 - 0.2)
+    assert M.resilience(t, no_adapt="train") == pytest.approx(1.0 - 0.0)
+    # an eval batch run after post-novelty updates is not "without adaptation": auto falls back to training
+    t = make_table(PRE, POST, evals=[(25, "post", "deterministic", [0.1, 0.3])])
+    assert M.resilience(t) == pytest.approx(1.0)
+    assert math.isnan(M.resilience(t, no_adapt="eval"))
+
+
+def test_converged_and_adaptive_frequency(run):
+    assert M.converged(run, "pre") is True
+    assert M.converged(run, "post") is True
+    bad_source = make_table([0.5] * 20, POST)
+    bad_target = make_table(PRE, [0.0] * 30)
+    assert M.converged(bad_source, "pre") is False
+    assert M.converged(bad_source, "pre", 0.5) is True
+    assert M.converged(make_table([500.0] * 20, POST), "pre", 0.9, reference=1000) is False
+    tables = [run, bad_source, bad_target, make_table(PRE, POST)]
+    # source-converged: run, bad_target, copy -> 2 of 3 converge on the target
+    assert M.adaptive_frequency(tables) == pytest.approx(2 / 3)
+    # one long table with run_id works the same
+    long = pd.concat([t.assign(run_id=f"r{i}") for i, t in enumerate(tables)], ignore_index=True)
+    assert M.adaptive_frequency(long) == pytest.approx(2 / 3)
+    assert math.isnan(M.adaptive_frequency([bad_source]))
+
+
+def test_eval_curves_need_one_mode():
+    evals = [(i, "post", mode, [1.0]) for i in range(20, 50) for mode in ("deterministic", "stochastic")]
+    t = make_table(PRE, POST, evals=evals)
+    with pytest.raises(ValueError, match="eval_mode"):
+        M.asymptotic_performance(t, episodes="eval")
+    assert M.asymptotic_performance(t, episodes="eval", eval_mode="stochastic") == 1.0
+    with pytest.raises(ValueError, match="'greedy'"):
+        M.asymptotic_performance(t, episodes="eval", eval_mode="greedy")
+    with pytest.raises(ValueError, match="no evaluation episodes"):
+        M.asymptotic_performance(make_table(PRE, POST), episodes="eval")
+
+
+def test_sequence_of_novelties():
+    t = make_table(PRE, POST)
+    t2 = make_table([1.0] * 10, [0.0] * 5 + [1.0] * 15, post_phase="post2")
+    t2["env_step"] += t["env_step"].max()
+    t2["episode"] += t["episode"].max() + 1
+    t2["policy_updates"] += t["policy_updates"].max()
+    t2["phase"] = t2["phase"].replace({"pre": "post"})
+    seq = pd.concat([t, t2], ignore_index=True)
+    assert M.injection_step(seq, phase="post2") == 500 + 100
+    assert M.adaptive_efficiency(seq, phase="post2") == 150
+    with pytest.raises(ValueError, match="phases present"):
+        M.adaptive_efficiency(seq, phase="post3")
+
+
+# ---------------------------------------------------------------------------------------------- undefined cases
+
+
+def test_never_recovers_is_nan():
+    flat = make_table(PRE, [0.0] * 30)  # asymptote 0: "95% of nothing" is undefined, not 0 steps
+    for f in (M.adaptive_efficiency, M.update_efficiency):
+        assert math.isnan(f(flat))
+    assert math.isnan(M.adaptive_efficiency(make_table(PRE, [0.4] * 30), target=0.5))
+    # a rising curve whose 10-episode mean never catches up with the mean of its last 2 episodes
+    ramp = make_table(PRE, np.arange(30) / 30)
+    assert math.isnan(M.adaptive_efficiency(ramp, last_n=2))
+    assert not math.isnan(M.adaptive_efficiency(ramp, last_n=10))
+
+
+def test_no_post_episodes_is_nan():
+    t = make_table(PRE, [])
+    for f in (M.adaptive_efficiency, M.update_efficiency, M.asymptotic_performance, M.one_shot_performance,
+              M.resilience, M.transfer_auc):
+        assert math.isnan(f(t)), f.__name__
+    assert M.convergence_efficiency(t) == 200
+    with pytest.raises(ValueError, match="no post-novelty episodes"):
+        M.injection_step(t)
+    with pytest.raises(ValueError, match="needs at least last_n=10"):
+        M.converged(t, "post")
+    summary = M.run_summary(t)
+    assert summary["converged_target"] is None and summary["converged_source"] is True
+
+
+def test_too_short_is_nan():
+    t = make_table(PRE, [1.0] * 5)
+    assert math.isnan(M.asymptotic_performance(t))
+    assert math.isnan(M.adaptive_efficiency(t))
+    assert M.adaptive_efficiency(t, last_n=5, window=5) == 50
+
+
+# ---------------------------------------------------------------------------------------------- bad input
+
+
+def test_nan_return_is_an_error(run):
+    run.loc[3, "ret"] = np.nan
+    with pytest.raises(ValueError, match=r"column 'ret'.*episodes \[3\]"):
+        M.adaptive_efficiency(run)
+
+
+@pytest.mark.parametrize("col", ["env_step", "ret", "phase", "policy_updates"])
+def test_missing_column_is_named(run, col):
+    with pytest.raises(ValueError, match=col):
+        M.transfer_auc(run.drop(columns=[col]))
+
+
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [(dict(window=0), "window"), (dict(window=2.5), "window"), (dict(threshold=0.0), "threshold"),
+     (dict(threshold=1.5), "threshold"), (dict(last_n=0), "last_n"), (dict(episodes="all"), "episodes"),
+     (dict(min_periods=20), "min_periods"), (dict(baseline=float("nan")), "baseline"),
+     (dict(injection_step=float("inf")), "injection_step")],
+)
+def test_bad_keyword_is_named(run, kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        M.adaptive_efficiency(run, **kwargs)
+
+
+def test_other_bad_input(run):
+    with pytest.raises(ValueError, match="run_id"):
+        M.transfer_auc(pd.concat([run, run.assign(run_id="r1")]))
+    with pytest.raises(ValueError, match="empty"):
+        M.transfer_auc(run.iloc[:0])
+    with pytest.raises(ValueError, match="'eval'"):
+        M.transfer_auc(run.assign(eval="yes"))
+    with pytest.raises(ValueError, match="env_step"):
+        M.transfer_auc(run.assign(env_step=-run["env_step"]))
+    with pytest.raises(ValueError, match="threshold"):
+        M.converged(run, "pre", 2.0)
+    with pytest.raises(TypeError):
+        M.transfer_auc(run.to_dict())
+
+
+def test_table_without_eval_columns(run):
+    assert M.adaptive_efficiency(run.drop(columns=["eval", "eval_mode"])) == 150
+
+
+# ---------------------------------------------------------------------------------------------- properties
+
+
+def _same(a: dict, b: dict) -> bool:
+    """Exact equality, NaN equal to NaN: sorting makes the computation itself identical."""
+    def nan(v):
+        return isinstance(v, float) and math.isnan(v)
+    return a.keys() == b.keys() and all((nan(a[k]) and nan(b[k])) or a[k] == b[k] for k in a)
+
+
+returns = st.lists(st.sampled_from([0.0, 0.25, 0.5, 0.75, 0.9, 1.0]), min_size=1, max_size=30)
+
+
+@st.composite
+def runs(draw):
+    pre, post = draw(returns), draw(st.lists(st.sampled_from([0.0, 0.5, 0.9, 1.0]), max_size=30))
+    rng = np.random.default_rng(draw(st.integers(0, 2**16)))
+    t = make_table(pre, post, update_every=draw(st.integers(1, 4)))
+    t["length"] = rng.integers(1, 20, size=len(t))
+    t["env_step"] = np.cumsum(t["length"])
+    n = len(t)
+    eval_at = sorted(set(rng.integers(0, n, size=draw(st.integers(0, 4))).tolist()))
+    evs = [t.iloc[i].to_dict() | dict(episode=10_000 + 10 * k + j, eval=True, eval_mode="deterministic",
+                                      ret=float(rng.choice([0.0, 0.5, 1.0])))
+           for k, i in enumerate(eval_at) for j in range(2)]
+    return pd.concat([t, pd.DataFrame(evs)], ignore_index=True) if evs else t
+
+
+def _summary(t):
+    out = M.run_summary(t, window=3, last_n=3)
+    out["eval_one_shot"] = (M.one_shot_performance(t, episodes="eval") if t["eval"].any() and (t["phase"] == "post").any()
+                            else math.nan)
+    return out
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(runs(), st.randoms(use_true_random=False))
+def test_invariant_to_row_order(t, rnd):
+    perm = list(range(len(t)))
+    rnd.shuffle(perm)
+    assert _same(_summary(t), _summary(t.iloc[perm].reset_index(drop=True)))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(runs(), st.integers(0, 10**9), st.integers(0, 10**6), st.integers(0, 10**6))
+def test_invariant_to_time_shift(t, dstep, depisode, dupdates):
+    shifted = t.assign(env_step=t["env_step"] + dstep, episode=t["episode"] + depisode,
+                       policy_updates=t["policy_updates"] + dupdates)
+    assert _same(_summary(t), _summary(shifted))
+
+
+def test_converged_names_an_unknown_phase(run):
+    with pytest.raises(ValueError, match="'psot' is not in the table"):
+        M.converged(run, "psot")
