@@ -38,6 +38,7 @@ site: $(STAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/otta bench novgrid
+	$(VENV)/bin/otta bench runner
 
 # Regenerate environment.lock from requirements.in (needs PyPI; pip-tools in a throwaway venv).
 lock:

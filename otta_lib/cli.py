@@ -38,9 +38,14 @@ def _envs(args) -> int:
 
 
 def _bench(args) -> int:
+    if args.target == "runner":
+        from otta_lib.bench.runner import main as bench_runner
+
+        return bench_runner(out=args.out or "data/bench/runner.json")
     from otta_lib.bench.novgrid import main as bench_novgrid
 
-    return bench_novgrid(steps=args.steps, repeats=args.repeats, out=args.out, progress=not args.no_progress)
+    return bench_novgrid(steps=args.steps, repeats=args.repeats, out=args.out or "data/bench/novgrid.json",
+                         progress=not args.no_progress)
 
 
 def _csv(text: str) -> list[str]:
@@ -118,10 +123,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_envs)
     p = sub.add_parser("bench", help="benchmarks, written to data/bench/")
-    p.add_argument("target", choices=["novgrid"])
+    p.add_argument("target", choices=["novgrid", "runner"])
     p.add_argument("--steps", type=int, default=2000, help="env steps per timed repeat")
     p.add_argument("--repeats", type=int, default=9, help="timed repeats per env (the median is kept)")
-    p.add_argument("--out", default="data/bench/novgrid.json")
+    p.add_argument("--out", default=None, help="default: data/bench/TARGET.json")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_bench)
     p = sub.add_parser("run", help="run an experiment's sweep (finished runs are skipped)")

@@ -65,8 +65,9 @@ def interval_plot(table, title: str, xlabel: str, ax=None):
     style()
     metrics = list(dict.fromkeys(table["metric"]))
     if ax is None:
-        fig, axes = plt.subplots(1, len(metrics), figsize=(3.2 * len(metrics), 0.5 + 0.45 * table["algorithm"].nunique()),
-                                 squeeze=False)
+        fig, axes = plt.subplots(1, len(metrics), figsize=(2.2 + 3.0 * len(metrics),
+                                                            1.2 + 0.45 * table["algorithm"].nunique()),
+                                 squeeze=False, sharey=True)
         axes = axes[0]
     else:
         fig, axes = ax.figure, [ax]
@@ -78,6 +79,7 @@ def interval_plot(table, title: str, xlabel: str, ax=None):
         ax.set_yticks(y, rows["algorithm"])
         ax.set(title=f"{metric}", xlabel=xlabel)
     fig.suptitle(title)
+    fig.tight_layout()
     return fig
 
 

@@ -144,3 +144,19 @@ def test_corrupt_and_incomplete_shards_are_named(tmp_path, smoke_table):
     smoke_table.drop(columns=["ret"]).to_parquet(partial)
     with pytest.raises(ValueError, match="partial.parquet: episode table lacks columns \\['ret'\\]"):
         storage.read_shard(partial)
+
+
+def test_ray_executor_writes_the_same_shards_as_serial(tmp_path):
+    import ray
+
+    specs = sweep("novgrid", "smoke")
+    executors.run_sweep(specs, tmp_path / "serial", executor="serial", progress=False)
+    try:
+        report = executors.run_sweep(specs, tmp_path / "ray", executor="ray", workers=2, progress=False)
+    finally:
+        ray.shutdown()
+    assert not report.failed
+    for spec in specs:
+        a = storage.read_shard(storage.shard_path(tmp_path / "serial", spec.run_id))
+        b = storage.read_shard(storage.shard_path(tmp_path / "ray", spec.run_id))
+        pd.testing.assert_frame_equal(a.drop(columns="wall_s"), b.drop(columns="wall_s"))
