@@ -499,3 +499,25 @@ def test_wrapping_the_same_env_twice_is_refused():
     env = make_novgrid_env("DoorNumKeys", size=6, injection_episode=1)
     with pytest.raises(ValueError, match="already wrapped by NoveltyInjection"):
         NoveltyInjection(env.unwrapped, "GoalLocationChange", InjectionPoint(episode=1))
+
+
+@pytest.mark.parametrize("novelty", ["DoorKeyChange", "DoorNumKeys", "LavaProof", "CrossingBarrier"])
+def test_features_render_back_into_the_same_observation(novelty):
+    import copy
+
+    from otta_lib.novgrid.symbolic import apply_features, objects_of
+    env = make_novgrid_env(novelty, size=novelty_size(NOVELTIES[novelty].default_env), injection_episode=2)
+    rng = np.random.default_rng(0)
+    for episode in range(3):
+        env.reset(seed=episode)
+        for _ in range(60):
+            vec = env.symbolic_features()
+            twin = copy.deepcopy(env.unwrapped)
+            for (x, y), _ in objects_of(twin):
+                twin.grid.set(x, y, None)  # start from terrain only
+            apply_features(twin, env.symbolic_layout, vec)
+            assert np.array_equal(twin.gen_obs()["image"], env.unwrapped.gen_obs()["image"])
+            assert np.array_equal(env.symbolic_layout.features(twin), vec)
+            *_, term, trunc, _ = env.step(int(rng.integers(7)))
+            if term or trunc:
+                break

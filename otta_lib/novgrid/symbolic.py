@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from minigrid.core.constants import COLOR_TO_IDX, IDX_TO_COLOR, IDX_TO_OBJECT, OBJECT_TO_IDX
+from minigrid.core.world_object import Ball, Box, Door, Goal, Key
 
 TERRAIN = frozenset({"wall", "lava", "floor"})
 AGENT_FEATURES = ("agent_x", "agent_y", "agent_dir", "carrying_type", "carrying_color",
@@ -108,6 +109,42 @@ class SymbolicLayout:
             o = offsets.pop(0)
             vec[o:o + 3] = (x, y, _state_of(obj))
         return vec
+
+
+_MAKE = {"key": Key, "ball": Ball, "box": Box, "goal": Goal}
+
+
+def _make_object(type_name: str, color: str, state: int):
+    if type_name == "door":
+        return Door(color, is_open=state == 0, is_locked=state == 2)
+    if type_name not in _MAKE:
+        raise ValueError(f"cannot rebuild a {type_name!r} from features; known: {sorted(_MAKE) + ['door']}")
+    return _MAKE[type_name](color)
+
+
+def apply_features(env, layout: "SymbolicLayout", vec) -> None:
+    """Set ``env.unwrapped`` to the state ``vec`` describes: the inverse of :meth:`SymbolicLayout.features`.
+
+    Terrain (walls, lava) is kept as it is in ``env``; every non-terrain object is removed and rebuilt from its
+    slot, the agent placed, its carried object rebuilt. Objects come back as MiniGrid's own classes, so what
+    their dynamics were (a :class:`~otta_lib.novgrid.objects.KeyedDoor`'s key colours) is not restored: this is
+    for rendering a state, e.g. an imagined one, into the agent's observation.
+    """
+    env = env.unwrapped
+    vec = np.asarray(vec)
+    if vec.shape != (layout.size,):
+        raise ValueError(f"feature vector has shape {vec.shape}, this layout needs ({layout.size},)")
+    for (x, y), _ in objects_of(env):
+        env.grid.set(x, y, None)
+    agent_x, agent_y, agent_dir, carry_type, carry_color = (int(v) for v in vec[:5])
+    env.agent_pos, env.agent_dir = (agent_x, agent_y), agent_dir
+    carried = IDX_TO_OBJECT[carry_type]
+    env.carrying = None if carried == "empty" else _make_object(carried, IDX_TO_COLOR[carry_color], 0)
+    for i, (type_name, color) in enumerate(layout.slots):
+        o = len(AGENT_FEATURES) + len(SLOT_FEATURES) * i
+        x, y, state = (int(v) for v in vec[o:o + 3])
+        if x >= 0:
+            env.put_obj(_make_object(type_name, color, state), x, y)
 
 
 def describe_features(vec: np.ndarray, layout: SymbolicLayout) -> dict[str, str | int]:
