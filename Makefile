@@ -39,6 +39,7 @@ site: $(STAMP)
 bench: $(STAMP)
 	$(VENV)/bin/otta bench novgrid
 	$(VENV)/bin/otta bench runner
+	$(VENV)/bin/otta bench worldcloner
 
 # Regenerate environment.lock from requirements.in (needs PyPI; pip-tools in a throwaway venv).
 lock:

@@ -30,7 +30,32 @@ def novgrid_sweep(scale: str) -> list[RunSpec]:
             for s in seeds]
 
 
-EXPERIMENTS = {"novgrid": novgrid_sweep}
+# Chapter 6: WorldCloner and PPO on DoorKeyChange (DoorKey), LavaProof and LavaHurts (LavaShortcutMaze). Both
+# agents act in the same number of real envs (3), WorldCloner adding 2 imagined columns after detection (η = 0.6).
+_WORLDCLONER = {
+    "smoke": dict(sizes={"DoorKeyChange": 5, "LavaProof": 6, "LavaHurts": 6}, pre_steps=768, post_steps=768,
+                  n_envs=3, eval_every=768, eval_episodes=1, max_episode_steps=40,
+                  agent_kwargs={"n_steps": 128, "batch_size": 64, "n_epochs": 1}, seeds=(0,)),
+    "small": dict(sizes={"DoorKeyChange": 5, "LavaProof": 6, "LavaHurts": 6}, pre_steps=150_000,
+                  post_steps=150_000, n_envs=3, eval_every=15_000, eval_episodes=5, max_episode_steps=None,
+                  agent_kwargs={"n_steps": 512}, seeds=(0, 1, 2, 3, 4)),
+    # The thesis injects after 50k episodes on 8x8 grids with 3 runs; the runner injects by env steps.
+    "paper": dict(sizes={"DoorKeyChange": 8, "LavaProof": 8, "LavaHurts": 8}, pre_steps=2_500_000,
+                  post_steps=2_500_000, n_envs=3, eval_every=50_000, eval_episodes=10, max_episode_steps=None,
+                  agent_kwargs={}, seeds=(0, 1, 2)),
+}
+
+
+def worldcloner_sweep(scale: str) -> list[RunSpec]:
+    """Chapter 6's study: WorldCloner and PPO through DoorKeyChange, LavaProof and LavaHurts."""
+    preset = dict(_WORLDCLONER[scale])
+    sizes, seeds = preset.pop("sizes"), preset.pop("seeds")
+    return [RunSpec(experiment="worldcloner", novelty=novelty, size=size, agent=agent, seed=seed, scale=scale,
+                    **preset)
+            for novelty, size in sizes.items() for agent in ("worldcloner", "ppo") for seed in seeds]
+
+
+EXPERIMENTS = {"novgrid": novgrid_sweep, "worldcloner": worldcloner_sweep}
 
 
 def sweep(experiment: str, scale: str, seeds=None, agents=None, envs=None) -> list[RunSpec]:

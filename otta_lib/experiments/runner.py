@@ -13,7 +13,7 @@ import traceback
 import numpy as np
 import pandas as pd
 import torch
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
 from otta_lib.agents.ppo import flat_image_wrappers, make_ppo
 from otta_lib.experiments import storage
@@ -45,8 +45,12 @@ class EpisodeRecorder(BaseCallback):
 
     @property
     def policy_updates(self) -> int:
-        """Gradient steps so far: SB3 counts epochs in ``_n_updates``; each epoch is several minibatches."""
-        return int(self.model._n_updates) * self._minibatches
+        """Gradient steps so far: SB3 counts epochs in ``_n_updates``; each epoch is several minibatches.
+
+        An agent whose minibatch count varies (WorldCloner's mixed buffers) counts them itself.
+        """
+        counted = getattr(self.model, "gradient_steps", None)
+        return int(counted) if counted is not None else int(self.model._n_updates) * self._minibatches
 
     def _row(self, phase, ret, length, evaluation, mode, episode):
         return {"episode": episode, "env_step": int(self.num_timesteps), "phase": phase, "ret": float(ret),
@@ -109,20 +113,38 @@ def _env_kwargs(spec: RunSpec) -> dict:
 def train(spec: RunSpec, progress: bool = True) -> pd.DataFrame:
     """Train ``spec``'s agent through its novelty and return the episode table (not stored)."""
     torch.set_num_threads(1)  # one core per run, so N workers fit N cores and results don't depend on threads
-    venv = make_novgrid_sb3_vec_env(spec.novelty, spec.n_envs, spec.env, spec.size, injection_step=spec.pre_steps,
-                                    wrappers=flat_image_wrappers(), **_env_kwargs(spec))
     eval_env = make_novgrid_env(spec.novelty, spec.env, spec.size, injection_step=spec.pre_steps,
                                 **_env_kwargs(spec))
     eval_env.drive_phase_externally()
     for wrapper in flat_image_wrappers():
         eval_env = wrapper(eval_env)
-    model = make_ppo(venv, spec.agent_config(), spec.seed)
-    recorder = EpisodeRecorder(spec, eval_env, progress)
+    callbacks = [EpisodeRecorder(spec, eval_env, progress)]
+    if spec.agent == "worldcloner":
+        from otta_lib.agents.worldcloner.agent import make_worldcloner
+        venv, model, monitor = make_worldcloner(spec, spec.agent_config(), spec.worldcloner_config(),
+                                                _env_kwargs(spec))
+        callbacks.insert(0, monitor)
+    else:
+        venv = make_novgrid_sb3_vec_env(spec.novelty, spec.n_envs, spec.env, spec.size,
+                                        injection_step=spec.pre_steps, wrappers=flat_image_wrappers(),
+                                        **_env_kwargs(spec))
+        model = make_ppo(venv, spec.agent_config(), spec.seed)
     try:
-        model.learn(total_timesteps=spec.total_steps, callback=recorder)
+        model.learn(total_timesteps=spec.total_steps, callback=CallbackList(callbacks))
     finally:
         venv.close()
-    return recorder.table()
+    table = callbacks[-1].table()
+    if spec.agent == "worldcloner":
+        table = _with_detections(table, callbacks[0].detections)
+    return table
+
+
+def _with_detections(table: pd.DataFrame, detections: list[dict]) -> pd.DataFrame:
+    """WorldCloner's extra column: the env step of the first detection at or after the injection (NaN if none),
+    and how many detections fired before the injection (false detections)."""
+    first_post = next((d["env_step"] for d in detections if d["phase"] != "pre"), np.nan)
+    return table.assign(detection_step=float(first_post),
+                        false_detections=int(sum(d["phase"] == "pre" for d in detections)))
 
 
 def run(spec: RunSpec, out_dir, progress: bool = True) -> str:

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 
 from otta_lib.agents.ppo import PPOConfig
 from otta_lib.novgrid import get_novelty, make_base_env
 from otta_lib.novgrid.registration import NovGridSpec
 
 SCALES = ("smoke", "small", "paper")
-AGENTS = {"ppo": PPOConfig}
+AGENTS = ("ppo", "worldcloner")
 
 
 def _positive_int(name, value, minimum=1):
@@ -54,8 +54,10 @@ class RunSpec:
         if self.scale not in SCALES:
             raise ValueError(f"unknown scale {self.scale!r}; allowed: {list(SCALES)}")
         if self.agent not in AGENTS:
-            raise ValueError(f"unknown agent {self.agent!r}; allowed: {sorted(AGENTS)}")
+            raise ValueError(f"unknown agent {self.agent!r}; allowed: {list(AGENTS)}")
         self.agent_config()  # validates the hyper-parameters
+        if self.agent == "worldcloner":
+            self.worldcloner_config()
         _positive_int("pre_steps", self.pre_steps)
         _positive_int("post_steps", self.post_steps)
         _positive_int("seed", self.seed, minimum=0)
@@ -65,8 +67,26 @@ class RunSpec:
         if self.max_episode_steps is not None:
             _positive_int("max_episode_steps", self.max_episode_steps)
 
+    def _allowed_kwargs(self) -> tuple[set, set]:
+        ppo = {f.name for f in fields(PPOConfig)}
+        if self.agent != "worldcloner":
+            return ppo, set()
+        from otta_lib.agents.worldcloner.agent import WorldClonerConfig
+        return ppo, {f.name for f in fields(WorldClonerConfig)}
+
     def agent_config(self) -> PPOConfig:
-        return AGENTS[self.agent].from_dict(dict(self.agent_kwargs))
+        """The PPO hyper-parameters (every agent here trains a PPO policy); unknown keys are an error."""
+        ppo, own = self._allowed_kwargs()
+        unknown = set(self.agent_kwargs) - ppo - own
+        if unknown:
+            raise ValueError(f"unknown {self.agent} hyper-parameters {sorted(unknown)}; allowed: {sorted(ppo | own)}")
+        return PPOConfig.from_dict({k: v for k, v in self.agent_kwargs.items() if k in ppo})
+
+    def worldcloner_config(self):
+        """WorldCloner's own settings from ``agent_kwargs`` (the keys that are not PPO's)."""
+        from otta_lib.agents.worldcloner.agent import WorldClonerConfig
+        _, own = self._allowed_kwargs()
+        return WorldClonerConfig(**{k: v for k, v in self.agent_kwargs.items() if k in own})
 
     @property
     def env_id(self) -> str:

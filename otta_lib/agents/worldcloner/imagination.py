@@ -42,19 +42,20 @@ class ImaginedEnv(gym.Env):
     """A MiniGrid task simulated by a world model; see the module docstring for what is modelled and how.
 
     ``template`` is the real env (a :class:`~otta_lib.novgrid.NoveltyInjection`), used only for its spaces, layout,
-    mission and ``max_steps``; ``model`` needs ``predict(state, action) -> next_state | None``.
+    mission and ``max_steps``; ``model`` needs ``predict(state, action) -> next_state | None``. ``starts`` is the
+    list of start states, which several imagined envs can share.
     """
 
     metadata = {"render_modes": []}
 
-    def __init__(self, template, model, max_starts: int = 64):
+    def __init__(self, template, model, starts: list | None = None, max_starts: int = 64):
         self.model = model
         self.layout: SymbolicLayout = template.get_wrapper_attr("symbolic_layout")
         self.observation_space = template.observation_space
         self.action_space = template.action_space
         self.max_steps = template.unwrapped.max_steps
         self.max_starts = max_starts
-        self._starts: list = []
+        self._starts: list = starts if starts is not None else []  # may be shared by several imagined envs
         self._sim = None
         self._state = None
         self._t = 0

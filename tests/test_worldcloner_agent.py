@@ -1,0 +1,92 @@
+"""WorldCloner's PPO: mixing real and imagined rollouts, counting real steps only, freezing, smoke runs."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from otta_lib.agents.worldcloner.agent import WorldClonerConfig, make_worldcloner
+from otta_lib.experiments.presets import sweep
+from otta_lib.experiments.runner import train
+from otta_lib.experiments.spec import RunSpec
+
+SMOKE_KW = {"n_steps": 128, "batch_size": 64, "n_epochs": 1}
+
+
+def smoke_spec(novelty="DoorKeyChange", **kwargs):
+    base = sweep("novgrid", "smoke")[0]
+    size = {"DoorKeyChange": 5}.get(novelty, 6)
+    return replace(base, novelty=novelty, env=None, size=size, agent="worldcloner", n_envs=3,
+                   agent_kwargs={**SMOKE_KW, **kwargs})
+
+
+@pytest.mark.parametrize("ratio, n_real, expected", [(0.6, 3, 2), (0.5, 4, 4), (1.0, 3, 0)])
+def test_imagined_columns_follow_the_mix_ratio(ratio, n_real, expected):
+    assert WorldClonerConfig(mix_ratio=ratio).imagined_columns(n_real) == expected
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.5, True, "0.6"])
+def test_mix_ratio_outside_0_1_is_refused(bad):
+    with pytest.raises(ValueError, match="mix_ratio"):
+        WorldClonerConfig(mix_ratio=bad)
+
+
+def test_bad_worldcloner_settings_in_a_spec_are_refused():
+    with pytest.raises(ValueError, match="mix_ratio"):
+        smoke_spec(mix_ratio=2.0)
+    with pytest.raises(ValueError, match="detection_n must be an int >= 1"):
+        smoke_spec(detection_n=0)
+    with pytest.raises(ValueError, match="unknown worldcloner hyper-parameters \\['eta'\\]"):
+        smoke_spec(eta=0.6)
+
+
+def _model(spec):
+    venv, model, monitor = make_worldcloner(spec, spec.agent_config(), spec.worldcloner_config(), {"max_steps": 30})
+    return venv, model, monitor
+
+
+def test_imagined_rollouts_join_the_update_but_not_the_step_count():
+    torch.set_num_threads(1)
+    spec = smoke_spec()
+    venv, model, monitor = _model(spec)
+    model.learn(total_timesteps=128 * 3, callback=monitor)  # one real rollout: rules and start states exist
+    assert model.num_timesteps == 384 and model.rollout_buffer.n_envs == 3
+    model.start_imagining()
+    steps_before, grads_before = model.num_timesteps, model.gradient_steps
+    model.learn(total_timesteps=128 * 3, callback=monitor, reset_num_timesteps=False)
+    assert model.num_timesteps == steps_before + 384          # real transitions only
+    assert model.rollout_buffer.n_envs == 5                     # 3 real + 2 imagined columns
+    assert model.gradient_steps - grads_before == 1 * -(-128 * 5 // 64)
+    # PPO's update flattened the (steps, envs) buffer: 128 steps x 5 columns, all of them real observations
+    assert model.rollout_buffer.observations.shape[0] == 128 * 5
+    assert np.isfinite(model.rollout_buffer.observations).all()
+
+
+def test_a_frozen_policy_does_not_change():
+    torch.set_num_threads(1)
+    spec = smoke_spec()
+    venv, model, monitor = _model(spec)
+    model.learning = False
+    before = [p.detach().clone() for p in model.policy.parameters()]
+    model.learn(total_timesteps=128 * 3 * 2)  # no monitor: nothing can turn learning back on
+    assert all(torch.equal(a, b) for a, b in zip(before, model.policy.parameters()))
+    assert model.gradient_steps == 0
+
+
+@pytest.mark.parametrize("novelty", ["DoorKeyChange", "LavaProof", "LavaHurts"])
+def test_smoke_run_through_each_novelty(novelty):
+    table = train(smoke_spec(novelty), progress=False)
+    assert set(table[~table["eval"]]["phase"]) == {"pre", "post"}
+    assert {"detection_step", "false_detections"} <= set(table.columns)
+
+
+def test_same_spec_same_table():
+    spec = smoke_spec()
+    a, b = train(spec, progress=False), train(spec, progress=False)
+    assert a.drop(columns="wall_s").equals(b.drop(columns="wall_s"))
+
+
+def test_worldcloner_spec_round_trips():
+    spec = smoke_spec(mix_ratio=0.5)
+    assert RunSpec.from_dict(spec.as_dict()) == spec and spec.worldcloner_config().mix_ratio == 0.5
