@@ -65,6 +65,27 @@ def as_injection_point(point) -> InjectionPoint:
     raise ValueError(f"an injection point must be an InjectionPoint or a dict with 'episode' or 'step', got {point!r}")
 
 
+def resolve_injection(injection=None, injection_episode=None, injection_step=None):
+    """The injection point from whichever of the three keywords an env factory was given, or ``None`` if none.
+
+    ``injection`` is an :class:`InjectionPoint`, a ``{"episode"|"step": n}`` dict or a sequence of them (one per
+    novelty); ``injection_episode=k`` and ``injection_step=n`` are shorthands for a single point. Giving more than
+    one is a ``ValueError``.
+    """
+    given = [v is not None for v in (injection, injection_episode, injection_step)]
+    if sum(given) > 1:
+        raise ValueError("give exactly one of injection=, injection_episode= or injection_step= "
+                         f"(got injection={injection!r}, injection_episode={injection_episode!r}, "
+                         f"injection_step={injection_step!r})")
+    if injection_episode is not None:
+        return InjectionPoint(episode=injection_episode)
+    if injection_step is not None:
+        return InjectionPoint(step=injection_step)
+    if isinstance(injection, dict):
+        return as_injection_point(injection)
+    return injection
+
+
 def phase_name(phase: int, num_novelties: int) -> str:
     """``pre`` for the source task, ``post`` after a single novelty, ``post1``, ``post2``, ... after a sequence."""
     if phase == 0:

@@ -329,3 +329,12 @@ def test_sb3_vector_injection():
     masses = [m.named.model.body_mass["torso"] for m in venv.get_attr("physics")]
     assert masses[1] == pytest.approx(2 * masses[0])
     venv.close()
+
+
+def test_the_injection_keywords_are_novgrids():
+    env = make_control_env("CartpolePoleLengthIncrease", injection_episode=3, time_limit=0.1)
+    assert env.injection_points == (InjectionPoint(episode=3),)
+    env = gym.make("NovControl/CartpolePoleLengthIncrease-v0", injection_step=500, time_limit=0.1)
+    assert env.get_wrapper_attr("injection_points") == (InjectionPoint(step=500),)
+    with pytest.raises(ValueError, match="give exactly one of injection="):
+        make_control_env("CartpolePoleLengthIncrease", injection_episode=1, injection_step=5)

@@ -427,6 +427,7 @@ def test_symbolic_state_dict_and_vector():
     ({"novelty": "CrossingBarrier", "env": "Empty"}, "needs interior walls"),
     ({"novelty": "LavaMaze", "env": "LavaMaze"}, "unknown novelty"),
     ({"novelty": "LavaProof", "env": "LavaMaze", "size": 8}, "odd size >= 5, got size=8"),
+    ({"novelty": "DoorKeyChange", "size": 5}, "TwoKeyDoorKey needs size >= 6, got size=5"),
 ])
 def test_bad_input_is_a_clear_value_error(kwargs, match):
     kwargs = {"size": 8, "injection_episode": 3, **kwargs} if not ({"injection_step"} & set(kwargs)) else \
@@ -447,7 +448,7 @@ def test_keyed_door_encodes_like_a_minigrid_door():
 
 
 @pytest.mark.parametrize("novelty", ["GoalLocationChange", "DoorNumKeys", "DoorKeyChange"])
-@pytest.mark.parametrize("size", [5, 8])
+@pytest.mark.parametrize("size", [6, 8])
 def test_grid_novelties_apply_on_every_layout(novelty, size):
     """Random layouts (door and key positions) never leave a grid novelty unable to apply."""
     env = make_novgrid_env(novelty, size=size, injection_episode=0)
@@ -521,3 +522,15 @@ def test_features_render_back_into_the_same_observation(novelty):
             *_, term, trunc, _ = env.step(int(rng.integers(7)))
             if term or trunc:
                 break
+
+
+@pytest.mark.parametrize("novelty", ["DoorKeyChange", "ColorRestriction", "DoorNumKeys"])
+@pytest.mark.parametrize("injection_episode", [PRE_ONLY, 0], ids=["before", "after"])
+def test_key_and_door_tasks_are_solvable_before_and_after(novelty, injection_episode):
+    """A breadth-first search finds the goal on every layout tried: no key can wall off the other or the door."""
+    from planning import plan
+    size = 5 if novelty == "DoorNumKeys" else 6
+    env = make_novgrid_env(novelty, size=size, injection_episode=injection_episode)
+    for seed in range(3):
+        env.reset(seed=seed)
+        assert plan(env) is not None, (novelty, size, seed)

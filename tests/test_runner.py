@@ -51,7 +51,7 @@ def test_the_pre_novelty_policy_is_evaluated_right_at_the_injection(smoke_table)
     ({"seed": 1.5}, "seed must be an int >= 0, got 1.5"),
     ({"agent_kwargs": {"lr": 1e-3}}, "unknown ppo hyper-parameters \\['lr'\\]"),
     ({"novelty": "Nope"}, "unknown novelty 'Nope'"),
-    ({"size": 4}, "size >= 5, got size=4"),
+    ({"size": 4}, "size >= 6, got size=4"),
 ])
 def test_bad_specs_are_refused(change, match):
     with pytest.raises(ValueError, match=match):

@@ -16,7 +16,7 @@ SMOKE_KW = {"n_steps": 128, "batch_size": 64, "n_epochs": 1}
 
 def smoke_spec(novelty="DoorKeyChange", **kwargs):
     base = sweep("novgrid", "smoke")[0]
-    size = {"DoorKeyChange": 5}.get(novelty, 6)
+    size = 6
     return replace(base, novelty=novelty, env=None, size=size, agent="worldcloner", n_envs=3,
                    agent_kwargs={**SMOKE_KW, **kwargs})
 

@@ -36,7 +36,7 @@ def record(env, model, actions, seed):
     return out
 
 
-@pytest.mark.parametrize("novelty, size", [("DoorKeyChange", 5), ("LavaProof", 6)])
+@pytest.mark.parametrize("novelty, size", [("DoorKeyChange", 6), ("LavaProof", 6)])
 def test_an_exact_model_imagines_exactly_the_real_episode(novelty, size):
     real = make_novgrid_env(novelty, size=size, injection_episode=10**6)
     model = LookupModel()
@@ -56,7 +56,7 @@ def test_an_exact_model_imagines_exactly_the_real_episode(novelty, size):
 
 
 def test_an_unknown_transition_ends_the_imagined_episode():
-    real = make_novgrid_env("DoorKeyChange", size=5, injection_episode=10**6)
+    real = make_novgrid_env("DoorKeyChange", size=6, injection_episode=10**6)
     real.reset(seed=0)
     imagined = ImaginedEnv(real, LookupModel())
     imagined.add_start(real)
@@ -66,7 +66,7 @@ def test_an_unknown_transition_ends_the_imagined_episode():
 
 
 def test_imagined_env_has_the_real_spaces_and_passes_the_checker():
-    real = make_novgrid_env("DoorKeyChange", size=5, injection_episode=10**6)
+    real = make_novgrid_env("DoorKeyChange", size=6, injection_episode=10**6)
     model = LookupModel()
     for action in range(7):  # every first step from the start state is known, as the checker takes one
         record(real, model, [action], seed=0)
@@ -78,6 +78,6 @@ def test_imagined_env_has_the_real_spaces_and_passes_the_checker():
 
 
 def test_no_start_state_is_a_clear_error():
-    real = make_novgrid_env("DoorKeyChange", size=5, injection_episode=10**6)
+    real = make_novgrid_env("DoorKeyChange", size=6, injection_episode=10**6)
     with pytest.raises(RuntimeError, match="no start states"):
         ImaginedEnv(real, LookupModel()).reset(seed=0)

@@ -29,7 +29,7 @@ from gymnasium import spaces
 
 from otta_lib.control.domains import Domain, get_domain
 from otta_lib.control.novelties import PhysicsNovelty, get_novelty
-from otta_lib.schedule import InjectionPoint, PhaseClock, as_injection_point, phase_name
+from otta_lib.schedule import InjectionPoint, PhaseClock, as_injection_point, phase_name, resolve_injection
 
 # One million environment steps: 1000 episodes of every task here (all three run 1000 steps per episode).
 DEFAULT_INJECTION = InjectionPoint(step=1_000_000)
@@ -82,7 +82,8 @@ class NovControlEnv(gym.Env):
 
     Args:
         novelty: a catalogue name (``"WalkerThighIncrease"``, ...) or a :class:`PhysicsNovelty`.
-        injection: one injection point, or a sequence of them (one per novelty in ``values``).
+        injection: one injection point, or a sequence of them (one per novelty in ``values``); or give
+            ``injection_episode=k`` / ``injection_step=n`` as with NovGrid. Default: ``DEFAULT_INJECTION``.
         values: optional per-phase values overriding the novelty's, e.g. ``(0.225, 0.3, 0.175)`` with two points.
         task: the suite task (default: the novelty's, e.g. ``"walk"``).
         time_limit: episode length in seconds (default: the suite's for the domain).
@@ -94,15 +95,20 @@ class NovControlEnv(gym.Env):
     def __init__(
         self,
         novelty="WalkerThighIncrease",
-        injection=DEFAULT_INJECTION,
+        injection=None,
         values: Sequence[float] | None = None,
         task: str | None = None,
         time_limit: float | None = None,
         render_mode: str | None = None,
         render_size: tuple[int, int] = (240, 320),
         camera_id: int = 0,
+        injection_episode: int | None = None,
+        injection_step: int | None = None,
     ):
         novelty = get_novelty(novelty)
+        # The same injection keywords as NovGrid's envs; without any, DEFAULT_INJECTION.
+        injection = resolve_injection(injection, injection_episode, injection_step)
+        injection = DEFAULT_INJECTION if injection is None else injection
         if values is not None:
             novelty = novelty.with_values(*values)
         self.injection_points = as_schedule(injection)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from otta_lib.control.env import DEFAULT_INJECTION, NovControlEnv
+from otta_lib.control.env import NovControlEnv
 from otta_lib.control.novelties import NOVELTIES, get_novelty
 
 NAMESPACE = "NovControl"
@@ -30,10 +30,11 @@ def register_all() -> None:
             gym.register(id=env_id(name), entry_point=ENTRY_POINT, kwargs={"novelty": name})
 
 
-def make_control_env(name: str, injection=DEFAULT_INJECTION, **kwargs) -> NovControlEnv:
+def make_control_env(name: str, injection=None, **kwargs) -> NovControlEnv:
     """A :class:`NovControlEnv` for catalogue novelty ``name``; ``kwargs`` go to the env (values, task, ...).
 
     ``injection`` is one :class:`~otta_lib.schedule.InjectionPoint` (or ``{"episode": k}``/``{"step": n}``) or a
-    sequence of them, one per novelty. Unknown names and bad injection points raise ``ValueError``.
+    sequence of them, one per novelty; ``injection_episode=``/``injection_step=`` work as with NovGrid, and with none
+    of them the env uses ``DEFAULT_INJECTION``. Unknown names and bad injection points raise ``ValueError``.
     """
     return NovControlEnv(novelty=get_novelty(name), injection=injection, **kwargs)

@@ -2,7 +2,8 @@
 
 ``paper`` is the thesis's configuration (appendix: PPO Configuration; Environment Details: DoorKeyChange 8×8,
 5M steps before and 3M after the novelty; 10 seeds × 5 parallel envs on MiniGrid). ``small`` keeps the task and
-the agent but shrinks the grid to 5×5, where PPO converges on the source task in about 10^5 steps here.
+the agent but shrinks the grid to 6×6 (the smallest two-key DoorKey where neither key can wall off the other)
+and the budget to 500k steps before and 300k after the novelty.
 """
 
 from __future__ import annotations
@@ -12,10 +13,10 @@ from dataclasses import replace
 from otta_lib.experiments.spec import SCALES, RunSpec
 
 _NOVGRID = {
-    "smoke": dict(size=5, pre_steps=1024, post_steps=1024, n_envs=2, eval_every=1024, eval_episodes=1,
+    "smoke": dict(size=6, pre_steps=1024, post_steps=1024, n_envs=2, eval_every=1024, eval_episodes=1,
                   max_episode_steps=50, agent_kwargs={"n_steps": 256, "batch_size": 128, "n_epochs": 2},
                   seeds=(0, 1)),
-    "small": dict(size=5, pre_steps=200_000, post_steps=200_000, n_envs=4, eval_every=20_000, eval_episodes=5,
+    "small": dict(size=6, pre_steps=500_000, post_steps=300_000, n_envs=4, eval_every=40_000, eval_episodes=5,
                   agent_kwargs={"n_steps": 512}, seeds=(0, 1, 2, 3, 4)),
     "paper": dict(size=8, pre_steps=5_000_000, post_steps=3_000_000, n_envs=5, eval_every=100_000,
                   eval_episodes=10, agent_kwargs={}, seeds=tuple(range(10))),
@@ -33,11 +34,11 @@ def novgrid_sweep(scale: str) -> list[RunSpec]:
 # Chapter 6: WorldCloner and PPO on DoorKeyChange (DoorKey), LavaProof and LavaHurts (LavaShortcutMaze). Both
 # agents act in the same number of real envs (3), WorldCloner adding 2 imagined columns after detection (η = 0.6).
 _WORLDCLONER = {
-    "smoke": dict(sizes={"DoorKeyChange": 5, "LavaProof": 6, "LavaHurts": 6}, pre_steps=768, post_steps=768,
+    "smoke": dict(sizes={"DoorKeyChange": 6, "LavaProof": 6, "LavaHurts": 6}, pre_steps=768, post_steps=768,
                   n_envs=3, eval_every=768, eval_episodes=1, max_episode_steps=40,
                   agent_kwargs={"n_steps": 128, "batch_size": 64, "n_epochs": 1}, seeds=(0,)),
-    "small": dict(sizes={"DoorKeyChange": 5, "LavaProof": 6, "LavaHurts": 6}, pre_steps=150_000,
-                  post_steps=150_000, n_envs=3, eval_every=15_000, eval_episodes=5, max_episode_steps=None,
+    "small": dict(sizes={"DoorKeyChange": 6, "LavaProof": 6, "LavaHurts": 6}, pre_steps=300_000,
+                  post_steps=300_000, n_envs=3, eval_every=15_000, eval_episodes=5, max_episode_steps=None,
                   agent_kwargs={"n_steps": 512}, seeds=(0, 1, 2, 3, 4)),
     # The thesis injects after 50k episodes on 8x8 grids with 3 runs; the runner injects by env steps.
     "paper": dict(sizes={"DoorKeyChange": 8, "LavaProof": 8, "LavaHurts": 8}, pre_steps=2_500_000,

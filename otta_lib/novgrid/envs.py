@@ -22,22 +22,30 @@ class TwoKeyDoorKeyEnv(DoorKeyEnv):
 
     ``door_opens_with`` names the key colours that open the door before any novelty (MiniGrid's own rule,
     ``("yellow",)``, by default). ``DoorKeyChange`` then changes which of the two keys opens it.
+
+    The keys' room is at least two cells wide (``size >= 6``): in MiniGrid's one-cell-wide room (DoorKey-5x5, or a
+    split wall at column 2) one key can stand between the agent and the other key or the door, and since the agent
+    carries one object at a time, no sequence of actions gets past it -- the task would be unsolvable.
     """
 
     def __init__(self, size: int = 8, door_opens_with: tuple[str, ...] = ("yellow",), **kwargs):
+        if size < 6:
+            raise ValueError(f"TwoKeyDoorKey needs size >= 6 (a keys' room two cells wide), got size={size!r}")
         self.door_opens_with = tuple(door_opens_with)
         super().__init__(size=size, **kwargs)
 
     def _gen_grid(self, width, height):
-        super()._gen_grid(width, height)
-        door_x, door_y = next((x, y) for x in range(width) for y in range(height)
-                              if isinstance(self.grid.get(x, y), Door))
-        door = KeyedDoor.from_door(self.grid.get(door_x, door_y))
-        door.key_colors = frozenset(self.door_opens_with)
-        self.grid.set(door_x, door_y, door)
-        # The door's column is DoorKey's splitting wall: the second key goes on the agent's side of it.
-        split = door_x
-        self.place_obj(Key("blue"), top=(0, 0), size=(split, height))
+        self.grid = Grid(width, height)
+        self.grid.wall_rect(0, 0, width, height)
+        self.put_obj(Goal(), width - 2, height - 2)
+        split = self._rand_int(3, width - 2)
+        self.grid.vert_wall(split, 0)
+        self.place_agent(size=(split, height))
+        door = KeyedDoor("yellow", is_locked=True, key_colors=frozenset(self.door_opens_with))
+        self.put_obj(door, split, self._rand_int(1, height - 2))
+        for color in ("yellow", "blue"):
+            self.place_obj(Key(color), top=(0, 0), size=(split, height))
+        self.mission = "use the key to open the door and then get to the goal"
 
 
 class LavaShortcutMazeEnv(MiniGridEnv):
@@ -96,8 +104,8 @@ def two_key_door_key_either(size: int = 8, **kwargs) -> TwoKeyDoorKeyEnv:
 # name -> (constructor, allowed sizes predicate description, predicate)
 BASE_ENVS = {
     "DoorKey": (DoorKeyEnv, "size >= 5", lambda s: s >= 5),
-    "TwoKeyDoorKey": (TwoKeyDoorKeyEnv, "size >= 5", lambda s: s >= 5),
-    "TwoKeyDoorKeyEither": (two_key_door_key_either, "size >= 5", lambda s: s >= 5),
+    "TwoKeyDoorKey": (TwoKeyDoorKeyEnv, "size >= 6", lambda s: s >= 6),
+    "TwoKeyDoorKeyEither": (two_key_door_key_either, "size >= 6", lambda s: s >= 6),
     "Empty": (EmptyEnv, "size >= 4", lambda s: s >= 4),
     "LavaShortcutMaze": (LavaShortcutMazeEnv, "size >= 6", lambda s: s >= 6),
     "LavaMaze": (lava_maze, "odd size >= 5", lambda s: s >= 5 and s % 2 == 1),

@@ -16,12 +16,12 @@ import gymnasium as gym
 from otta_lib.novgrid.catalogue import NOVELTIES, get_novelty
 from otta_lib.novgrid.envs import BASE_ENVS, make_base_env
 from otta_lib.novgrid.injection import NoveltyInjection
-from otta_lib.schedule import InjectionPoint
+from otta_lib.schedule import InjectionPoint, resolve_injection
 from otta_lib.vector import GymVecNoveltyInjection, SB3VecNoveltyInjection
 
 NAMESPACE = "NovGrid"
 
-_SIZES = {"DoorKey": (5, 6, 8), "TwoKeyDoorKey": (5, 6, 8), "TwoKeyDoorKeyEither": (5, 6, 8),
+_SIZES = {"DoorKey": (5, 6, 8), "TwoKeyDoorKey": (6, 8), "TwoKeyDoorKeyEither": (6, 8),
           "LavaShortcutMaze": (6, 8), "LavaMaze": (7, 9), "SimpleCrossing": (7, 9), "Empty": (5, 8)}
 # Pairings used by later chapters beyond each novelty's default env.
 _EXTRA_PAIRINGS = (("LavaProof", "LavaMaze"), ("LavaHurts", "LavaMaze"), ("LavaNotSafe", "LavaShortcutMaze"))
@@ -43,17 +43,12 @@ class NovGridSpec:
 
 
 def injection_point(injection=None, injection_episode=None, injection_step=None) -> InjectionPoint:
-    """One injection point from exactly one of the three ways of giving it."""
-    given = [v is not None for v in (injection, injection_episode, injection_step)]
-    if sum(given) != 1:
+    """Exactly one injection point, from exactly one of the three ways of giving it (NovGrid has no default)."""
+    point = resolve_injection(injection, injection_episode, injection_step)
+    if point is None:
         raise ValueError("give exactly one of injection=, injection_episode= or injection_step= "
-                         f"(got injection={injection!r}, injection_episode={injection_episode!r}, "
-                         f"injection_step={injection_step!r})")
-    if injection is not None:
-        return injection if isinstance(injection, InjectionPoint) else InjectionPoint(**injection)
-    if injection_episode is not None:
-        return InjectionPoint(episode=injection_episode)
-    return InjectionPoint(step=injection_step)
+                         "(NovGrid envs have no default injection point)")
+    return point
 
 
 def make_novgrid_env(novelty: str, env: str | None = None, size: int = 8, *, injection=None,
