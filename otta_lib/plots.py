@@ -52,7 +52,7 @@ def learning_curves(curves: dict, title: str, ylabel: str = "episode return", xl
             ax.fill_between(x, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
     ax.axvline(0, **INJECTION_STYLE, label="novelty injected")
     ax.set(title=title, xlabel=xlabel, ylabel=ylabel)
-    ax.legend(loc="lower right")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0))
     return fig
 
 
