@@ -34,15 +34,20 @@ def novgrid_sweep(scale: str) -> list[RunSpec]:
 # Chapter 6: WorldCloner and PPO on DoorKeyChange (DoorKey), LavaProof and LavaHurts (LavaShortcutMaze). Both
 # agents act in the same number of real envs (3), WorldCloner adding 2 imagined columns after detection (η = 0.6).
 _WORLDCLONER = {
-    "smoke": dict(sizes={"DoorKeyChange": 6, "LavaProof": 6, "LavaHurts": 6}, pre_steps=768, post_steps=768,
+    "smoke": dict(sizes={"DoorKeyChange": 6, "LavaProof": 6, "LavaHurts": 6},
+                  budgets=dict.fromkeys(("DoorKeyChange", "LavaProof", "LavaHurts"), (768, 768)),
                   n_envs=3, eval_every=768, eval_episodes=1, max_episode_steps=40,
                   agent_kwargs={"n_steps": 128, "batch_size": 64, "n_epochs": 1}, seeds=(0,)),
-    "small": dict(sizes={"DoorKeyChange": 6, "LavaProof": 6, "LavaHurts": 6}, pre_steps=300_000,
-                  post_steps=300_000, n_envs=3, eval_every=15_000, eval_episodes=5, max_episode_steps=None,
+    # DoorKey-6x6 needs about 500k steps for PPO to converge (the NovGrid study); the lava maze is a fixed layout.
+    "small": dict(sizes={"DoorKeyChange": 6, "LavaProof": 6, "LavaHurts": 6},
+                  budgets={"DoorKeyChange": (500_000, 300_000), "LavaProof": (300_000, 300_000),
+                           "LavaHurts": (300_000, 300_000)},
+                  n_envs=3, eval_every=20_000, eval_episodes=5, max_episode_steps=None,
                   agent_kwargs={"n_steps": 512}, seeds=(0, 1, 2, 3, 4)),
     # The thesis injects after 50k episodes on 8x8 grids with 3 runs; the runner injects by env steps.
-    "paper": dict(sizes={"DoorKeyChange": 8, "LavaProof": 8, "LavaHurts": 8}, pre_steps=2_500_000,
-                  post_steps=2_500_000, n_envs=3, eval_every=50_000, eval_episodes=10, max_episode_steps=None,
+    "paper": dict(sizes={"DoorKeyChange": 8, "LavaProof": 8, "LavaHurts": 8},
+                  budgets=dict.fromkeys(("DoorKeyChange", "LavaProof", "LavaHurts"), (2_500_000, 2_500_000)),
+                  n_envs=3, eval_every=50_000, eval_episodes=10, max_episode_steps=None,
                   agent_kwargs={}, seeds=(0, 1, 2)),
 }
 
@@ -51,8 +56,9 @@ def worldcloner_sweep(scale: str) -> list[RunSpec]:
     """Chapter 6's study: WorldCloner and PPO through DoorKeyChange, LavaProof and LavaHurts."""
     preset = dict(_WORLDCLONER[scale])
     sizes, seeds = preset.pop("sizes"), preset.pop("seeds")
+    budgets = preset.pop("budgets")  # novelty -> (steps before, steps after the injection)
     return [RunSpec(experiment="worldcloner", novelty=novelty, size=size, agent=agent, seed=seed, scale=scale,
-                    **preset)
+                    pre_steps=budgets[novelty][0], post_steps=budgets[novelty][1], **preset)
             for novelty, size in sizes.items() for agent in ("worldcloner", "ppo") for seed in seeds]
 
 
