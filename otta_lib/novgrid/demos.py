@@ -12,15 +12,11 @@ from minigrid.core.actions import Actions
 from minigrid.core.world_object import Door, Goal, Key, Lava, Wall
 
 from otta_lib.novgrid.registration import make_novgrid_env
-
-
-def _find(base, kind):
-    return [((x, y), c) for y in range(base.grid.height) for x in range(base.grid.width)
-            if isinstance(c := base.grid.get(x, y), kind)]
+from otta_lib.novgrid.rules import find_cells
 
 
 def _at_door(base, carrying=None):
-    (dx, dy), door = _find(base, Door)[0]
+    (dx, dy), door = find_cells(base, Door)[0]
     base.grid.set(dx - 1, dy, None)
     base.agent_pos, base.agent_dir, base.carrying = (dx - 1, dy), 0, carrying
     return door
@@ -41,7 +37,7 @@ def _clear_row(base):
 
 
 def _goal_cell(env, base):
-    return str(_find(base, Goal)[0][0])
+    return str(find_cells(base, Goal)[0][0])
 
 
 def _opens_without_key(env, base):
@@ -65,7 +61,7 @@ def _two_keys_needed(env, base):
 
 
 def _lava_ends_episode(env, base):
-    (lx, ly), _ = _find(base, Lava)[-1]
+    (lx, ly), _ = find_cells(base, Lava)[-1]
     base.grid.set(lx, ly - 1, None)
     base.agent_pos, base.agent_dir = (lx, ly - 1), 1
     return env.step(Actions.forward)[2]
@@ -73,7 +69,7 @@ def _lava_ends_episode(env, base):
 
 def _crossing_ends_episode(env, base):
     w, h = base.grid.width, base.grid.height
-    inner = [p for p, _ in _find(base, Wall) + _find(base, Lava) if 0 < p[0] < w - 1 and 0 < p[1] < h - 1]
+    inner = [p for p, _ in find_cells(base, Wall) + find_cells(base, Lava) if 0 < p[0] < w - 1 and 0 < p[1] < h - 1]
     x, y = inner[0]
     for ax, ay, d in ((x - 1, y, 0), (x, y - 1, 1), (x + 1, y, 2), (x, y + 1, 3)):
         if base.grid.get(ax, ay) is None:

@@ -32,7 +32,8 @@ def _cells(env):
             yield (i % width, i // width), cell
 
 
-def _find(env, kind):
+def find_cells(env, kind):
+    """``[((x, y), obj), ...]`` for every grid object that is an instance of ``kind``, in row-major order."""
     return [(pos, cell) for pos, cell in _cells(env) if isinstance(cell, kind)]
 
 
@@ -106,7 +107,7 @@ class GoalPosition(Rule):
     SETTINGS = ("default", "mirrored")
 
     def _target(self, env):
-        goals = _find(env, Goal)
+        goals = find_cells(env, Goal)
         if len(goals) != 1:
             raise ValueError(f"GoalPosition needs exactly one goal in {_env_name(env)}, found {len(goals)}")
         (x, y), goal = goals[0]
@@ -135,18 +136,18 @@ class DoorLocked(Rule):
     kind, default = "grid", None
 
     def check(self, env, setting):
-        doors = _find(env, Door)
+        doors = find_cells(env, Door)
         if not doors:
             raise ValueError(f"DoorLocked needs a door; {_env_name(env)} has none")
         if setting:
-            keys = [k for _, k in _find(env, Key)] + ([env.carrying] if env.carrying else [])
+            keys = [k for _, k in find_cells(env, Key)] + ([env.carrying] if env.carrying else [])
             for pos, door in doors:
                 if not any(door_opens_with(door, k) for k in keys):
                     raise ValueError(f"locking the door at {pos} in {_env_name(env)} needs a key that opens it; "
                                      f"keys present: {[k.color for k in keys]}")
 
     def on_reset(self, env, setting):
-        for _, door in _find(env, Door):
+        for _, door in find_cells(env, Door):
             door.is_locked = bool(setting)
             door.is_open = False
 
@@ -157,15 +158,15 @@ class DoorKeyColor(Rule):
     kind, default = "grid", None
 
     def check(self, env, setting):
-        locked = [(p, d) for p, d in _find(env, Door) if d.is_locked]
+        locked = [(p, d) for p, d in find_cells(env, Door) if d.is_locked]
         if not locked:
             raise ValueError(f"DoorKeyColor needs a locked door; {_env_name(env)} has none")
-        colors = sorted({k.color for _, k in _find(env, Key)})
+        colors = sorted({k.color for _, k in find_cells(env, Key)})
         if setting not in colors:
             raise ValueError(f"DoorKeyColor {setting!r}: {_env_name(env)} has no key of that colour; keys: {colors}")
 
     def on_reset(self, env, setting):
-        for pos, door in _find(env, Door):
+        for pos, door in find_cells(env, Door):
             keyed = KeyedDoor.from_door(door)
             keyed.key_colors = frozenset({setting})
             env.grid.set(*pos, keyed)
@@ -182,20 +183,20 @@ class DoorKeysRequired(Rule):
 
     def check(self, env, setting):
         _check_positive_int("DoorKeysRequired", setting)
-        locked = [d for _, d in _find(env, Door) if d.is_locked]
+        locked = [d for _, d in find_cells(env, Door) if d.is_locked]
         if not locked:
             raise ValueError(f"DoorKeysRequired needs a locked door; {_env_name(env)} has none")
-        if not any(door_opens_with(locked[0], k) for _, k in _find(env, Key)):
+        if not any(door_opens_with(locked[0], k) for _, k in find_cells(env, Key)):
             raise ValueError(f"DoorKeysRequired needs a key that opens the door in {_env_name(env)}")
 
     def on_reset(self, env, setting):
-        for pos, door in _find(env, Door):
+        for pos, door in find_cells(env, Door):
             if not door.is_locked:
                 continue
             keyed = KeyedDoor.from_door(door)
             keyed.keys_required = setting
             env.grid.set(*pos, keyed)
-            keys = [(p, k) for p, k in _find(env, Key) if keyed.opens_with(k)]
+            keys = [(p, k) for p, k in find_cells(env, Key) if keyed.opens_with(k)]
             if keys and len(keys) < setting:
                 free = _reachable_free_cells(env, keys[0][0])
                 if len(free) < setting - len(keys):
@@ -230,7 +231,7 @@ class InteriorWallsAreLava(Rule):
 
     def _interior(self, env):
         w, h = env.grid.width, env.grid.height
-        return [(p, c) for p, c in _find(env, Wall) if 0 < p[0] < w - 1 and 0 < p[1] < h - 1]
+        return [(p, c) for p, c in find_cells(env, Wall) if 0 < p[0] < w - 1 and 0 < p[1] < h - 1]
 
     def check(self, env, setting):
         if setting and not self._interior(env):
@@ -250,7 +251,7 @@ class LavaTerminal(Rule):
     kind, default = "step", True
 
     def check(self, env, setting):
-        if not _find(env, Lava):
+        if not find_cells(env, Lava):
             raise ValueError(f"LavaTerminal needs lava; {_env_name(env)} has none")
 
     def step(self, env, setting, state, action, inner):
