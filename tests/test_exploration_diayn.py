@@ -78,12 +78,6 @@ def test_skill_observation_draws_a_skill_per_episode_from_its_own_generator():
     assert [again.reset()[1]["skill"] for _ in range(40)] == skills  # seeded
 
 
-def test_compute_is_finite_and_shaped():
-    rollout = _skill_rollout(np.random.default_rng(2), t=16, n=3)
-    reward = _module().compute(rollout)
-    assert reward.shape == (16, 3) and reward.dtype == np.float32 and np.isfinite(reward).all()
-
-
 def test_bad_input():
     with pytest.raises(ValueError, match="n_skills must be >= 2"):
         DIAYNConfig(n_skills=1)

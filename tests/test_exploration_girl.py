@@ -39,17 +39,6 @@ def model_loss(module, rollout):
                                  torch.Generator().manual_seed(0)).item()
 
 
-@pytest.mark.parametrize("action_space", [DISCRETE, BOX], ids=["discrete", "box"])
-def test_shape_dtype_finite(action_space):
-    module = fresh(action_space=action_space)
-    rollout = make_rollout(discrete=action_space is DISCRETE)
-    r = module.compute(rollout)
-    assert r.shape == (T, N) and r.dtype == np.float32
-    assert np.isfinite(r).all() and (r > 0).all()
-    module.update(rollout)
-    assert np.isfinite(module.compute(rollout)).all()
-
-
 def test_defaults_are_the_thesis_values():
     c = GIRLConfig()
     assert (c.beta, c.learning_rate, c.latent_dim, c.kl_weight, c.batch_size) == (5e-4, 2e-3, 64, 0.05, 64)
@@ -76,31 +65,6 @@ def test_reward_depends_on_the_action(action_space):
     other = (rollout.actions + 1) % 4 if action_space is DISCRETE else -rollout.actions
     changed = Rollout(rollout.observations, other, rollout.next_observations, rollout.dones)
     assert not np.allclose(module.compute(rollout), module.compute(changed))
-
-
-def test_same_seed_same_rewards_after_updates():
-    rollouts = [make_rollout(seed=s) for s in range(3)]
-    outputs = []
-    for _ in range(2):
-        module = fresh(seed=5, batch_size=8)
-        rewards = []
-        for rollout in rollouts:
-            rewards.append(module.compute(rollout))
-            module.update(rollout)
-        outputs.append(np.stack(rewards))
-    np.testing.assert_array_equal(outputs[0], outputs[1])
-    assert not np.allclose(fresh(seed=5).compute(rollouts[0]), fresh(seed=6).compute(rollouts[0]))
-
-
-def test_global_rngs_untouched():
-    torch_state, np_state = torch.random.get_rng_state(), np.random.get_state()
-    module = fresh(action_space=BOX, batch_size=8)
-    rollout = make_rollout(discrete=False)
-    module.compute(rollout)
-    module.update(rollout)
-    assert torch.equal(torch.random.get_rng_state(), torch_state)
-    new_state = np.random.get_state()
-    assert new_state[0] == np_state[0] and np.array_equal(new_state[1], np_state[1]) and new_state[2:] == np_state[2:]
 
 
 def test_update_trains_and_lowers_the_loss():

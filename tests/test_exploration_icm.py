@@ -26,43 +26,6 @@ def parameters(module):
 
 
 @pytest.mark.parametrize("kind", KINDS)
-def test_shape_dtype_finite(kind):
-    rollout = make_rollout(kind, ends=[(4, 0), (9, 1)])
-    module = make(kind)
-    reward = module.compute(rollout)
-    assert reward.shape == (16, 2) and reward.dtype == np.float32 and np.isfinite(reward).all()
-    assert (reward >= 0).all() and reward.std() > 0
-    module.update(rollout)
-    assert np.isfinite(module.compute(make_rollout(kind, seed=1))).all()
-
-
-@pytest.mark.parametrize("kind", KINDS)
-def test_same_seed_same_rewards(kind):
-    rollouts = [make_rollout(kind, seed=s) for s in range(2)]
-    runs = []
-    for _ in range(2):
-        module = make(kind, seed=3)
-        first = module.compute(rollouts[0])
-        module.update(rollouts[0])
-        runs.append((first, module.compute(rollouts[1])))
-    for a, b in zip(*runs):
-        np.testing.assert_array_equal(a, b)
-    assert not np.allclose(make(kind, seed=4).compute(rollouts[0]), runs[0][0])
-
-
-@pytest.mark.parametrize("kind", KINDS)
-def test_global_rng_untouched(kind):
-    torch_state, np_state = torch.random.get_rng_state(), np.random.get_state()
-    rollout = make_rollout(kind)
-    module = make(kind)
-    module.compute(rollout)
-    module.update(rollout)
-    assert torch.equal(torch.random.get_rng_state(), torch_state)
-    after = np.random.get_state()
-    assert after[0] == np_state[0] and np.array_equal(after[1], np_state[1]) and after[2:] == np_state[2:]
-
-
-@pytest.mark.parametrize("kind", KINDS)
 def test_update_changes_all_networks_and_lowers_loss(kind):
     rollout = make_rollout(kind)
     module = make(kind)

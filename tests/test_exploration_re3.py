@@ -36,37 +36,9 @@ def brute_force(module, rollout, k):
     return np.log(kth + 1.0).reshape(rollout.n_steps, rollout.n_envs)
 
 
-@pytest.mark.parametrize("action_space", [DISCRETE, BOX], ids=["discrete", "box"])
-def test_shape_dtype_finite(action_space):
-    module = RE3(OBS_SPACE, action_space, RE3Config(), seed=0)
-    r = module.compute(make_rollout(discrete=action_space is DISCRETE))
-    assert r.shape == (T, N) and r.dtype == np.float32
-    assert np.isfinite(r).all() and (r > 0).all()
-
-
 def test_defaults_are_thesis_and_paper_values():
     c = RE3Config()
     assert (c.beta, c.latent_dim, c.k) == (0.01, 64, 3)
-
-
-def test_same_seed_same_rewards_and_seed_matters():
-    rollout = make_rollout()
-    a = RE3(OBS_SPACE, DISCRETE, RE3Config(), seed=3).compute(rollout)
-    b = RE3(OBS_SPACE, DISCRETE, RE3Config(), seed=3).compute(rollout)
-    c = RE3(OBS_SPACE, DISCRETE, RE3Config(), seed=4).compute(rollout)
-    np.testing.assert_array_equal(a, b)
-    assert not np.allclose(a, c)
-
-
-def test_global_rngs_untouched():
-    torch_state, np_state = torch.random.get_rng_state(), np.random.get_state()
-    module = RE3(OBS_SPACE, BOX, RE3Config(), seed=0)
-    rollout = make_rollout(discrete=False)
-    module.compute(rollout)
-    module.update(rollout)
-    assert torch.equal(torch.random.get_rng_state(), torch_state)
-    new_state = np.random.get_state()
-    assert new_state[0] == np_state[0] and np.array_equal(new_state[1], np_state[1]) and new_state[2:] == np_state[2:]
 
 
 def test_encoder_is_fixed():

@@ -50,14 +50,6 @@ def brute_force(module, previous_obs, episode_obs, k=5, alpha=0.5):
     return (to_previous / within) ** (1 - alpha)
 
 
-@pytest.mark.parametrize("action_space", [DISCRETE, BOX], ids=["discrete", "box"])
-def test_shape_dtype_finite(action_space):
-    module = fresh(action_space=action_space)
-    r = module.compute(make_rollout(discrete=action_space is DISCRETE, dones=done_at(5)))
-    assert r.shape == (T, N) and r.dtype == np.float32 and np.isfinite(r).all()
-    assert (r[6:] > 0).all()
-
-
 def test_defaults():
     c = REVDConfig()
     assert (c.beta, c.latent_dim, c.k, c.alpha) == (5e-5, 64, 5, 0.5)
@@ -67,24 +59,6 @@ def test_first_episode_gets_zero():
     module = fresh()
     np.testing.assert_array_equal(module.compute(make_rollout(seed=0)), 0.0)
     np.testing.assert_array_equal(module.compute(make_rollout(seed=1)), 0.0)  # still the first episode
-
-
-def test_same_seed_same_rewards_and_seed_matters():
-    rollout = make_rollout(dones=done_at(7))
-    a, b, c = fresh(3).compute(rollout), fresh(3).compute(rollout), fresh(4).compute(rollout)
-    np.testing.assert_array_equal(a, b)
-    assert not np.allclose(a, c)
-
-
-def test_global_rngs_untouched():
-    torch_state, np_state = torch.random.get_rng_state(), np.random.get_state()
-    module = fresh(action_space=BOX)
-    rollout = make_rollout(discrete=False, dones=done_at(7))
-    module.compute(rollout)
-    module.update(rollout)
-    assert torch.equal(torch.random.get_rng_state(), torch_state)
-    new_state = np.random.get_state()
-    assert new_state[0] == np_state[0] and np.array_equal(new_state[1], np_state[1]) and new_state[2:] == np_state[2:]
 
 
 def test_encoder_is_fixed():

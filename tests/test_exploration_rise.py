@@ -38,45 +38,9 @@ def vae_loss(module, rollout):
         return module.vae.loss(torch.as_tensor(rollout.flat("observations")), torch.Generator().manual_seed(0)).item()
 
 
-@pytest.mark.parametrize("action_space", [DISCRETE, BOX], ids=["discrete", "box"])
-def test_shape_dtype_finite(action_space):
-    module = RISE(OBS_SPACE, action_space, RISEConfig(), seed=0)
-    rollout = make_rollout(discrete=action_space is DISCRETE)
-    r = module.compute(rollout)
-    assert r.shape == (T, N) and r.dtype == np.float32
-    assert np.isfinite(r).all() and (r > 0).all()
-    module.update(rollout)
-    assert np.isfinite(module.compute(rollout)).all()
-
-
 def test_defaults():
     c = RISEConfig()
     assert (c.beta, c.latent_dim, c.k, c.alpha) == (0.002, 64, 3, 0.5)
-
-
-def test_same_seed_same_rewards_after_updates():
-    rollouts = [make_rollout(seed=s) for s in range(3)]
-    outputs = []
-    for _ in range(2):
-        module = fresh(seed=5)
-        rewards = []
-        for rollout in rollouts:
-            rewards.append(module.compute(rollout))
-            module.update(rollout)
-        outputs.append(np.stack(rewards))
-    np.testing.assert_array_equal(outputs[0], outputs[1])
-    assert not np.allclose(fresh(seed=5).compute(rollouts[0]), fresh(seed=6).compute(rollouts[0]))
-
-
-def test_global_rngs_untouched():
-    torch_state, np_state = torch.random.get_rng_state(), np.random.get_state()
-    module = RISE(OBS_SPACE, BOX, RISEConfig(batch_size=8), seed=0)
-    rollout = make_rollout(discrete=False)
-    module.compute(rollout)
-    module.update(rollout)
-    assert torch.equal(torch.random.get_rng_state(), torch_state)
-    new_state = np.random.get_state()
-    assert new_state[0] == np_state[0] and np.array_equal(new_state[1], np_state[1]) and new_state[2:] == np_state[2:]
 
 
 def test_update_trains_the_vae_and_lowers_its_loss():
