@@ -9,6 +9,7 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from torch import nn
 
 from otta_lib.agents.exploration.intrinsic import Rollout
 from otta_lib.agents.exploration.ride import RIDE, RIDEConfig
@@ -48,11 +49,18 @@ def test_update_changes_parameters_and_lowers_loss(kind):
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_loss_is_weighted_forward_plus_inverse(kind):
+    """λ_fw ||f(φ(s), a) − φ(s')||² + λ_inv L_inv, computed here from the three networks."""
     rollout = make_rollout(kind)
     module = make(kind)
+    obs, actions, next_obs = (torch.as_tensor(rollout.flat(n)) for n in ("observations", "actions",
+                                                                           "next_observations"))
     with torch.no_grad():
-        forward, inverse = module.losses(*(rollout.flat(n) for n in ("observations", "actions",
-                                                                    "next_observations")))
+        phi, phi_next = module.encoder(obs), module.encoder(next_obs)
+        a = nn.functional.one_hot(actions, 7).float() if kind == "discrete" else actions
+        forward = (module.forward_model(torch.cat([phi, a], dim=1)) - phi_next).pow(2).sum(dim=1).mean()
+        predicted_action = module.inverse_model(torch.cat([phi, phi_next], dim=1))
+        inverse = (nn.functional.cross_entropy(predicted_action, actions) if kind == "discrete"
+                   else nn.functional.mse_loss(predicted_action, actions))
     assert module.training_loss(rollout) == pytest.approx(10 * float(forward) + 0.1 * float(inverse), rel=1e-5)
 
 

@@ -114,5 +114,5 @@ class ICM(IntrinsicReward):
 
     @torch.no_grad()
     def training_loss(self, rollout: Rollout) -> float:
-        """(1 - b) L_I + b L_F on the whole rollout (for monitoring and tests)."""
+        """The training loss on the whole rollout (ICM: (1 - b) L_I + b L_F), for monitoring and tests."""
         return float(self._loss(*(rollout.flat(n) for n in ("observations", "actions", "next_observations"))))

@@ -46,9 +46,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from otta_lib.agents.exploration.intrinsic import (
-    IntrinsicConfig, IntrinsicReward, Rollout, as_tensor, isolated_torch_seed, mlp,
-)
+from otta_lib.agents.exploration.icm import ICM
+from otta_lib.agents.exploration.intrinsic import IntrinsicConfig, Rollout, as_tensor
 
 
 @dataclass(frozen=True)
@@ -72,18 +71,15 @@ def _key(observation: np.ndarray) -> bytes:
     return np.ascontiguousarray(observation, dtype=np.float32).tobytes()
 
 
-class RIDE(IntrinsicReward):
-    """Change of a learned controllable-state embedding, discounted by episodic visit counts."""
+class RIDE(ICM):
+    """Change of a learned controllable-state embedding, discounted by episodic visit counts.
+
+    φ and its inverse and forward models are ICM's (the same networks and losses, inherited); RIDE replaces the
+    reward and weighs the two losses with λ_fw and λ_inv.
+    """
 
     def __init__(self, observation_space, action_space, config: RIDEConfig, seed: int):
         super().__init__(observation_space, action_space, config, seed)
-        d = config.latent_dim
-        with isolated_torch_seed(seed):
-            self.encoder = mlp(self.obs_dim, d)
-            self.inverse_model = mlp(2 * d, self.action_dim, layers=1)
-            self.forward_model = mlp(d + self.action_dim, d, layers=1)
-        params = [*self.encoder.parameters(), *self.inverse_model.parameters(), *self.forward_model.parameters()]
-        self.optimizer = torch.optim.Adam(params, lr=config.learning_rate)
         # Per env: visit counts of the current (unfinished) episode, or None when the next step starts one.
         self.episode_counts: list[dict[bytes, int] | None] = []
 
@@ -116,24 +112,6 @@ class RIDE(IntrinsicReward):
         impact = impact.reshape(rollout.n_steps, rollout.n_envs)
         return (impact / np.sqrt(self.episodic_counts(rollout))).astype(np.float32)
 
-    def losses(self, obs: np.ndarray, actions: np.ndarray, next_obs: np.ndarray):
-        """(L_fw, L_inv) averaged over the batch, differentiable."""
-        phi, phi_next = self.encoder(as_tensor(obs)), self.encoder(as_tensor(next_obs))
-        predicted_next = self.forward_model(torch.cat([phi, self.action_features(actions)], dim=1))
-        forward = (predicted_next - phi_next).pow(2).sum(dim=1).mean()
-        predicted_action = self.inverse_model(torch.cat([phi, phi_next], dim=1))
-        inverse = self.inverse_dynamics_loss(predicted_action, actions)
-        return forward, inverse
-
     def _loss(self, obs, actions, next_obs) -> torch.Tensor:
-        forward, inverse = self.losses(obs, actions, next_obs)
-        return self.config.forward_coef * forward + self.config.inverse_coef * inverse
-
-    def update(self, rollout: Rollout) -> None:
-        obs, actions, next_obs = (rollout.flat(name) for name in ("observations", "actions", "next_observations"))
-        self.fit_one_pass(self._loss, obs, actions, next_obs)
-
-    @torch.no_grad()
-    def training_loss(self, rollout: Rollout) -> float:
-        """λ_fw L_fw + λ_inv L_inv on the whole rollout (for monitoring and tests)."""
-        return float(self._loss(*(rollout.flat(n) for n in ("observations", "actions", "next_observations"))))
+        inverse, half_forward = self.losses(obs, actions, next_obs)  # ICM's L_F is RIDE's L_fw / 2
+        return self.config.forward_coef * (2 * half_forward) + self.config.inverse_coef * inverse
