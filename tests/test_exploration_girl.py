@@ -1,6 +1,6 @@
 """GIRL: a conditional VAE of s' given (s, a); reward = squared reconstruction error of s' (mean over features,
-decoded from the posterior mean), which falls on transitions it trained on; deterministic per seed; the
-global RNGs untouched; both action kinds."""
+decoded from the posterior mean), which falls on transitions it trained on; both action kinds
+(seeding and the global RNGs: test_exploration_contract.py)."""
 
 from __future__ import annotations
 

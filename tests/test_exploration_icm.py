@@ -1,5 +1,5 @@
-"""ICM: shapes and dtypes for both action kinds, determinism and RNG isolation, training, config validation,
-the paper's reward (η/2 times the forward model's squared error in feature space) and its loss weighting."""
+"""ICM (the shared contract is in test_exploration_contract.py): training, config validation, the paper's reward
+(η/2 times the forward model's squared error in feature space) and its loss weighting."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
-"""NGU: shapes and dtypes for both action kinds, determinism and RNG isolation, training, config validation,
-the episodic pseudo-count reward and its life-long modulation, and the episodic memory's episode handling:
-cleared at an end inside a rollout, carried over to the next rollout for an unfinished episode."""
+"""NGU (the shared contract is in test_exploration_contract.py): training, config validation, the episodic
+pseudo-count reward and its life-long modulation, and the episodic memory's episode handling: cleared at an end
+inside a rollout, carried over to the next rollout for an unfinished episode."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """RE3: fixed random encoder, reward log(1 + k-NN distance) over every state of the rollout (all envs and steps),
-deterministic per seed, leaves the global RNGs alone, never trains."""
+never trains (seeding and the global RNGs: test_exploration_contract.py)."""
 
 from __future__ import annotations
 

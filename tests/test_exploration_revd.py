@@ -1,6 +1,6 @@
 """REVD: reward (k-NN distance to the previous episode / k-NN distance within the current one)^{1-α} on fixed
 random-encoder latents, per env, episodes cut at dones inside a rollout and carried across rollouts; 0 in an
-env's first episode; deterministic per seed; the global RNGs untouched; nothing trains."""
+env's first episode; nothing trains (seeding and the global RNGs: test_exploration_contract.py)."""
 
 from __future__ import annotations
 

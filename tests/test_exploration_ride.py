@@ -1,6 +1,6 @@
-"""RIDE: shapes and dtypes for both action kinds, determinism and RNG isolation, training, config validation,
-the reward (embedding change over sqrt of the episodic visit count) and the counts' episode handling: cleared
-at an end inside a rollout, carried over to the next rollout for an unfinished episode."""
+"""RIDE (the shared contract is in test_exploration_contract.py): training, config validation, the reward
+(embedding change over sqrt of the episodic visit count) and the counts' episode handling: cleared at an end
+inside a rollout, carried over to the next rollout for an unfinished episode."""
 
 from __future__ import annotations
 

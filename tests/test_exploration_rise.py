@@ -1,6 +1,6 @@
 """RISE: reward ||y - y^{k-NN}||^{1-α} on VAE-encoder means, the k-NN searched only within the state's own
 episode (boundaries inside a rollout respected, an unfinished episode carried to the next rollout); the VAE
-trains, deterministically per seed, without touching the global RNGs."""
+trains (seeding and the global RNGs: test_exploration_contract.py)."""
 
 from __future__ import annotations
 

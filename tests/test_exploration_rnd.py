@@ -1,5 +1,5 @@
-"""RND: shapes and dtypes for both action kinds, determinism and RNG isolation, training, config validation,
-the paper's observation and reward normalisation, and lower bonus on trained-on than on unseen states."""
+"""RND (the shared contract is in test_exploration_contract.py): training, config validation, the paper's
+observation and reward normalisation, and lower bonus on trained-on than on unseen states."""
 
 from __future__ import annotations
 
