@@ -19,6 +19,10 @@ torch.set_num_threads(1)
 
 INTRINSIC = [name for name, method in METHODS.items() if method.module is not None]
 ENDS = [(5, 0), (5, 1), (11, 0)]  # episode ends inside the rollout: episodic methods reset their memory there
+# NGU's 1/(sqrt(Σ K) + c) is positive by construction; GIRL's reconstruction error and RE3's and RISE's k-NN
+# distances are zero only for exact duplicates, which the random rollouts never contain, so a zero there means
+# the reward was not computed (a dropped or masked transition), not an unlucky sample.
+STRICTLY_POSITIVE = {"ngu", "girl", "rise", "re3"}
 
 
 def make(name, kind, seed=0):
@@ -47,8 +51,17 @@ def test_reward_is_finite_float32_of_the_rollout_shape_and_sign(name, kind):
         assert reward.std() > 0
         if name == "diayn":  # log q(z|s') − log p(z) with p uniform: at most log n_skills
             assert (reward <= np.log(METHODS[name].make_config().n_skills) + 1e-6).all()
+        elif name in STRICTLY_POSITIVE:
+            assert (reward > 0).all()
         else:  # prediction errors, distances and counts
             assert (reward >= 0).all()
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_revd_reward_is_positive_once_an_episode_is_in_its_memory(kind):
+    """REVD compares an episode with the previous one, so only the very first episode may score zero."""
+    _, after_first_rollout = rewards_over_two_rollouts("revd", kind, seed=0)
+    assert (after_first_rollout > 0).all()
 
 
 @pytest.mark.parametrize("kind", KINDS)
