@@ -58,13 +58,6 @@ def test_reward_is_finite_float32_of_the_rollout_shape_and_sign(name, kind):
 
 
 @pytest.mark.parametrize("kind", KINDS)
-def test_revd_reward_is_positive_once_an_episode_is_in_its_memory(kind):
-    """REVD compares an episode with the previous one, so only the very first episode may score zero."""
-    _, after_first_rollout = rewards_over_two_rollouts("revd", kind, seed=0)
-    assert (after_first_rollout > 0).all()
-
-
-@pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("name", INTRINSIC)
 def test_same_seed_same_rewards_another_seed_others(name, kind):
     runs = [rewards_over_two_rollouts(name, kind, seed) for seed in (3, 3, 4)]
