@@ -181,7 +181,7 @@ def test_unknown_preset_and_normalisation_are_clear_errors():
 def test_runspec_accepts_the_strength_settings():
     spec = RunSpec("exploration", "DoorKeyChange", 6, 10, 10, agent="revd",
                    agent_kwargs={"beta_preset": "thesis", "normalise": "running", "n_steps": 64})
-    assert spec.method_settings() == {"beta_preset": "thesis", "normalise": "running"}
+    assert spec.agent_config().settings == {"beta_preset": "thesis", "normalise": "running"}
 
 
 # -- effective strength ----------------------------------------------------------------------------------------

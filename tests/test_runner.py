@@ -38,7 +38,7 @@ def test_table_has_the_schema_and_both_phases(smoke_table):
 def test_the_pre_novelty_policy_is_evaluated_right_at_the_injection(smoke_table):
     evals = smoke_table[smoke_table["eval"]]
     first_post = evals[evals["phase"] == "post"].iloc[0]
-    rollout = SMOKE.agent_config().n_steps * SMOKE.n_envs
+    rollout = SMOKE.agent_config().ppo.n_steps * SMOKE.n_envs
     assert SMOKE.pre_steps <= first_post["env_step"] < SMOKE.pre_steps + rollout
     last_pre_train = smoke_table[(~smoke_table["eval"]) & (smoke_table["phase"] == "pre")].iloc[-1]
     assert first_post["policy_updates"] == last_pre_train["policy_updates"]  # no post-novelty update yet
@@ -77,7 +77,7 @@ def test_paper_preset_is_the_thesis_configuration():
     spec = sweep("novgrid", "paper")[0]
     assert (spec.size, spec.pre_steps, spec.post_steps, spec.n_envs) == (8, 5_000_000, 3_000_000, 5)
     assert len(sweep("novgrid", "paper")) == 10
-    config = spec.agent_config()
+    config = spec.agent_config().ppo
     assert (config.learning_rate, config.n_steps, config.batch_size, config.n_epochs) == (0.00075, 2048, 256, 4)
 
 

@@ -42,7 +42,7 @@ def test_bad_worldcloner_settings_in_a_spec_are_refused():
 
 
 def _model(spec):
-    venv, model, monitor = make_worldcloner(spec, spec.agent_config(), spec.worldcloner_config(), {"max_steps": 30})
+    venv, model, monitor = make_worldcloner(spec, spec.agent_config().ppo, spec.agent_config().worldcloner, {"max_steps": 30})
     return venv, model, monitor
 
 
@@ -108,4 +108,4 @@ def test_same_spec_same_table():
 
 def test_worldcloner_spec_round_trips():
     spec = smoke_spec(mix_ratio=0.5)
-    assert RunSpec.from_dict(spec.as_dict()) == spec and spec.worldcloner_config().mix_ratio == 0.5
+    assert RunSpec.from_dict(spec.as_dict()) == spec and spec.agent_config().worldcloner.mix_ratio == 0.5

@@ -44,7 +44,7 @@ class GradientTrace:
 
 def _learn(spec, frozen_at_start=False):
     torch.set_num_threads(1)
-    venv, model, monitor = make_worldcloner(spec, spec.agent_config(), spec.worldcloner_config(),
+    venv, model, monitor = make_worldcloner(spec, spec.agent_config().ppo, spec.agent_config().worldcloner,
                                             {"max_steps": spec.max_episode_steps})
     trace = GradientTrace(model)
     if frozen_at_start:
@@ -133,7 +133,7 @@ def test_the_latch_not_the_floor_keeps_it_adapting():
     """With the floor at 0 a flat return of 0 *is* convergence, yet after a detection the agent adapts on."""
     spec = zero_return_spec(convergence_floor=0.0)
     model, monitor, trace = _learn(spec, frozen_at_start=True)
-    config = spec.worldcloner_config()
+    config = spec.agent_config().worldcloner
     assert len(monitor.returns) > 500 and not any(monitor.returns)   # a flat 0 all along ...
     assert policy_converged([0.0] * config.plateau_rollouts, config)   # ... which the plateau test calls converged
     assert model.learning and monitor.mode == "adapting"

@@ -18,9 +18,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from otta_lib.agents.exploration import agent_names, get_method, make_agent
-from otta_lib.agents.ppo import PPOConfig
-from otta_lib.experiments.runner import make_train_venv
+from otta_lib.agents import get_family
+from otta_lib.agents.exploration import agent_names, get_method
 from otta_lib.experiments.spec import RunSpec
 
 LIGHT_TARGET = 0.85      # NoisyNets, RE3: no model to train
@@ -40,13 +39,11 @@ def _spec(task: str, agent: str, steps: int) -> RunSpec:
 
 
 def _steps_per_second(spec: RunSpec, steps: int) -> float:
-    venv = make_train_venv(spec)
-    model = make_agent(spec.agent, venv, PPOConfig.from_dict(spec.agent_kwargs), spec.seed,
-                       **spec.method_settings())
+    built = get_family(spec.agent).build(spec, spec.agent_config())
     start = time.process_time()
-    model.learn(total_timesteps=steps)
+    built.model.learn(total_timesteps=steps)
     elapsed = time.process_time() - start
-    venv.close()
+    built.close()
     return steps / elapsed
 
 

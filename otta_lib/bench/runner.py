@@ -33,7 +33,7 @@ def _bare_sb3(spec) -> float:
             env = wrapper(env)
         return env
     venv = DummyVecEnv([make for _ in range(spec.n_envs)])
-    model = make_ppo(venv, spec.agent_config(), spec.seed)
+    model = make_ppo(venv, spec.agent_config().ppo, spec.seed)
     start = time.process_time()
     model.learn(total_timesteps=spec.total_steps)
     return spec.total_steps / (time.process_time() - start)
@@ -56,7 +56,7 @@ def main(steps: int = 16384, repeats: int = 3, out: str = "data/bench/runner.jso
     ratios = np.array(ours) / np.array(bare)
     result = {"benchmark": "PPO runner env steps/s vs bare SB3 PPO on the bare MiniGrid env (same hyper-parameters)",
               "env": spec.env_id, "n_envs": spec.n_envs, "steps": steps, "repeats": repeats,
-              "agent_kwargs": spec.agent_config().as_dict(), "bare_steps_per_s": [float(v) for v in bare],
+              "agent_kwargs": spec.agent_config().ppo.as_dict(), "bare_steps_per_s": [float(v) for v in bare],
               "ours_steps_per_s": [float(v) for v in ours], "median_ratio": float(np.median(ratios)),
               "target_ratio": TARGET_RATIO}
     Path(out).parent.mkdir(parents=True, exist_ok=True)

@@ -232,20 +232,17 @@ def effective_strength(agent: str, scale: str = "small", rollouts: int = 3, seed
     """
     import torch
 
-    from otta_lib.agents.exploration import make_agent
+    from otta_lib.agents import get_family
     from otta_lib.agents.exploration.agent import measure_strength
-    from otta_lib.experiments.runner import make_train_venv
 
     spec = strength_spec(agent, scale, seed, **settings)
-    config = spec.method_settings()
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # as every run: one core, and numbers that do not depend on the thread count
-    venv = make_train_venv(spec)
+    built = get_family(spec.agent).build(spec, spec.agent_config())
     try:
-        model = make_agent(spec.agent, venv, spec.agent_config(), spec.seed, **config)
-        result = measure_strength(model, rollouts)
+        result = measure_strength(built.model, rollouts)
     finally:
-        venv.close()
+        built.close()
         torch.set_num_threads(threads)
     return {"agent": agent, "beta_preset": settings.get("beta_preset", "calibrated"), "scale_preset": scale,
             **result}

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 
-from otta_lib.agents.exploration import agent_names, parse_agent
-from otta_lib.agents.ppo import PPOConfig
+from otta_lib.agents import BASELINE, agent_names, get_family
 from otta_lib.control import registry as control_registry
 from otta_lib.control.novelties import NOVELTIES as CONTROL_NOVELTIES
 from otta_lib.experiments.storage import SCALES, hash_spec
@@ -13,8 +12,7 @@ from otta_lib.novgrid import get_novelty, make_novgrid_env
 from otta_lib.novgrid.catalogue import NOVELTIES as NOVGRID_NOVELTIES
 from otta_lib.novgrid.registration import NovGridSpec
 
-# PPO and the ten exploration agents of Chapter 4 (with the intrinsic methods' legacy-timing controls), WorldCloner
-AGENTS = (*agent_names(legacy=True), "worldcloner")
+AGENTS = tuple(agent_names())  # every family's agents (otta_lib.agents.FAMILIES)
 MAX_SEED = 2**32 - 1
 
 
@@ -45,7 +43,7 @@ class RunSpec:
     seed: int = 0
     scale: str = "small"
     env: str | None = None
-    agent: str = "ppo"
+    agent: str = BASELINE
     agent_kwargs: dict = field(default_factory=dict)
     n_envs: int = 1
     eval_every: int = 0
@@ -72,8 +70,6 @@ class RunSpec:
             if self.size is not None or self.env is not None:
                 raise ValueError(f"{self.novelty} is a dm_control novelty: size and env must be None, got "
                                  f"size={self.size!r}, env={self.env!r}")
-            if self.agent == "worldcloner":
-                raise ValueError("WorldCloner needs a symbolic grid state; it does not run on dm_control novelties")
             if self.max_episode_steps is not None:
                 raise ValueError(f"{self.novelty}: dm_control episodes have a fixed time limit; max_episode_steps "
                                  f"must be None, got {self.max_episode_steps!r}")
@@ -90,45 +86,18 @@ class RunSpec:
                              **({} if self.max_episode_steps is None else {"max_steps": self.max_episode_steps}))
         if self.agent not in AGENTS:
             raise ValueError(f"unknown agent {self.agent!r}; allowed: {list(AGENTS)}")
+        get_family(self.agent).check(self)  # can the agent run this task at all
         self.agent_config()  # validates the hyper-parameters
-        if self.agent == "worldcloner":
-            self.worldcloner_config()
-        else:
-            self.method_settings()
 
     @property
     def is_control(self) -> bool:
         """Whether the novelty is a dm_control one (continuous actions, state observations)."""
         return self.novelty in CONTROL_NOVELTIES
 
-    def _allowed_kwargs(self) -> tuple[set, set]:
-        ppo = {f.name for f in fields(PPOConfig)}
-        if self.agent == "worldcloner":
-            from otta_lib.agents.worldcloner.agent import WorldClonerConfig
-            return ppo, {f.name for f in fields(WorldClonerConfig)}
-        config = parse_agent(self.agent)[0].config_class
-        return ppo, set() if config is None else {f.name for f in fields(config)}
-
-    def agent_config(self) -> PPOConfig:
-        """The PPO hyper-parameters (every agent here trains a PPO policy); unknown keys are an error."""
-        ppo, own = self._allowed_kwargs()
-        unknown = set(self.agent_kwargs) - ppo - own
-        if unknown:
-            raise ValueError(f"unknown {self.agent} hyper-parameters {sorted(unknown)}; allowed: {sorted(ppo | own)}")
-        return PPOConfig.from_dict({k: v for k, v in self.agent_kwargs.items() if k in ppo})
-
-    def worldcloner_config(self):
-        """WorldCloner's own settings from ``agent_kwargs`` (the keys that are not PPO's)."""
-        from otta_lib.agents.worldcloner.agent import WorldClonerConfig
-        _, own = self._allowed_kwargs()
-        return WorldClonerConfig(**{k: v for k, v in self.agent_kwargs.items() if k in own})
-
-    def method_settings(self) -> dict:
-        """The exploration method's own settings from ``agent_kwargs`` (validated against its config)."""
-        _, own = self._allowed_kwargs()
-        settings = {k: v for k, v in self.agent_kwargs.items() if k in own}
-        parse_agent(self.agent)[0].make_config(**settings)
-        return settings
+    def agent_config(self):
+        """The agent family's config, validated from ``agent_kwargs`` (unknown keys are an error naming the allowed
+        ones): e.g. PPO's hyper-parameters and an exploration method's settings, or Dreamer's config."""
+        return get_family(self.agent).make_config(self)
 
     @property
     def env_id(self) -> str:

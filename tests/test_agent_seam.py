@@ -1,0 +1,73 @@
+"""The agent seam: one registry of families, a runner and a RunSpec that name no agent, and tables unchanged.
+
+``tests/data/agent_seam/`` holds smoke runs' episode tables (``wall_s`` dropped) and manifest extras written by
+the runner as it was before the seam (commit bf4bc3c): PPO, four exploration methods (RND on a grid and on
+dm_control, NoisyNets with its mean-weight evaluation, DIAYN with its skill wrapper, RE3), and WorldCloner both
+learning only and through a freeze, a detection and imagination. The seam must reproduce them bit for bit.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import re
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from otta_lib import agents
+from otta_lib.experiments import runner, spec as spec_module
+from otta_lib.experiments.spec import AGENTS, RunSpec
+
+REFERENCE = Path(__file__).parent / "data" / "agent_seam"
+CASES = json.loads((REFERENCE / "specs.json").read_text())
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_tables_are_bit_identical_to_the_runner_before_the_seam(name):
+    case = CASES[name]
+    table = runner.train(RunSpec.from_dict(case["spec"]), progress=False)
+    attrs = json.loads(json.dumps(table.attrs, default=str))
+    expected = pd.read_parquet(REFERENCE / f"{name}.parquet")
+    pd.testing.assert_frame_equal(table.drop(columns=["wall_s"]).reset_index(drop=True), expected, check_exact=True)
+    assert attrs == case["attrs"]
+
+
+def test_the_reference_covers_a_freeze_a_detection_and_imagination():
+    modes = CASES["DoorKeyChange-TwoKeyDoorKey-6x6-worldcloner-seed3-freezing"]["attrs"]["modes"]
+    assert [s["to"] for s in modes["switches"]] == ["learning", "frozen", "adapting"]
+
+
+@pytest.mark.parametrize("module", [runner, spec_module])
+def test_runner_and_spec_name_no_agent(module):
+    source = inspect.getsource(module)
+    named = sorted({agent for agent in AGENTS if re.search(rf"[\"']{re.escape(agent)}[\"']", source)})
+    assert named == [], f"{module.__name__} names agents {named}"
+    assert "stable_baselines3" not in source
+
+
+def test_every_agent_has_exactly_one_family():
+    owners = {agent: [f.name for f in agents.FAMILIES.values() if agent in f.agents] for agent in AGENTS}
+    assert all(len(o) == 1 for o in owners.values()), owners
+    assert agents.get_family("rnd-legacy").name == "exploration"
+    with pytest.raises(ValueError, match="unknown agent 'sac'; allowed: .*'ppo'"):
+        agents.get_family("sac")
+
+
+def test_an_sb3_agent_satisfies_the_protocol():
+    spec = RunSpec.from_dict(CASES["DoorKeyChange-TwoKeyDoorKey-6x6-ppo-seed0"]["spec"])
+    family = agents.get_family(spec.agent)
+    built = family.build(spec, spec.agent_config())
+    try:
+        assert isinstance(built, agents.Agent)
+        assert built.updates() == {"policy_updates": 0}
+    finally:
+        built.close()
+
+
+def test_unknown_hyper_parameters_name_the_allowed_ones():
+    with pytest.raises(ValueError, match=r"unknown worldcloner hyper-parameters \['beta'\]; allowed: .*mix_ratio"):
+        RunSpec("t", "DoorKeyChange", 6, 10, 10, agent="worldcloner", agent_kwargs={"beta": 1.0})
+    with pytest.raises(ValueError, match=r"unknown ppo hyper-parameters \['mix_ratio'\]"):
+        RunSpec("t", "DoorKeyChange", 6, 10, 10, agent="ppo", agent_kwargs={"mix_ratio": 0.5})
