@@ -1,0 +1,487 @@
+"""DreamerV3 (Hafner et al. 2023) in PyTorch; DreamerV2 (Hafner et al. 2021) as a configuration of it.
+
+Read top to bottom: the networks of the world model and the behaviour model, then :class:`DreamerAgent` whose
+``learn`` interleaves acting, replay writes and gradient steps at the configured train ratio, and whose
+``_update`` is one world-model step (thesis eq. "dreamer:wm_loss", V3 eq. 5) followed by one actor-critic step
+in imagination (thesis eqs. "dreamer:tdlambda", "dreamer:critic_loss", "dreamer:actor_loss"; V3 eqs. 6-11).
+
+The three seams (replay selector, latent bottleneck, behaviour split) are constructor arguments; see
+:mod:`.replay`, :mod:`.bottleneck` and :mod:`.behaviour` for their contracts.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import os
+import random
+from pathlib import Path
+from typing import Callable
+
+import cloudpickle
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from otta_lib.agents.dreamer.behaviour import BehaviourSplit, ImaginedBatch
+from otta_lib.agents.dreamer.bottleneck import Bottleneck, IdentityBottleneck
+from otta_lib.agents.dreamer.config import DreamerConfig, check_spaces, image_stages
+from otta_lib.agents.dreamer.maths import (ReturnNormalizer, TwoHot, kl_loss, lambda_returns, sample_onehot, symlog,
+                                           unimix_logprobs)
+from otta_lib.agents.dreamer.networks import ConvDecoder, ConvEncoder, VectorDecoder, VectorEncoder, mlp
+from otta_lib.agents.dreamer.replay import SequenceReplay, Selector, UniformSelector
+from otta_lib.agents.dreamer.rssm import RSSM
+
+
+class ScalarHead(nn.Module):
+    """A scalar predictor: two-hot over symlog bins (V3, reward and critic) or a Normal mean with unit variance
+    (V2, whose negative log-likelihood is half the squared error). V3 zero-initialises the output layer."""
+
+    def __init__(self, inp: int, config: DreamerConfig, twohot: TwoHot):
+        super().__init__()
+        self.twohot = twohot if config.head == "twohot" else None
+        out = twohot.n if self.twohot is not None else 1
+        self.net = mlp(inp, config.size.units, config.size.layers, config, out=out, zero_out=config.zero_init_heads)
+
+    def mean(self, x: torch.Tensor) -> torch.Tensor:
+        out = self.net(x)
+        return self.twohot.mean(out) if self.twohot is not None else out.squeeze(-1)
+
+    def nll(self, x: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        out = self.net(x)
+        if self.twohot is not None:
+            return self.twohot.nll(out, target)
+        return 0.5 * (out.squeeze(-1) - target.detach()) ** 2
+
+
+class WorldModel(nn.Module):
+    """Encoder, RSSM, bottleneck, and the decoder / reward / continue heads (thesis eq. "World Model")."""
+
+    def __init__(self, obs_space: gym.spaces.Box, kind: str, action_dim: int, config: DreamerConfig,
+                 bottleneck: Callable[[int], Bottleneck] | None, twohot: TwoHot):
+        super().__init__()
+        self.kind, self.config = kind, config
+        if kind == "pixels":
+            stages = image_stages(obs_space.shape, config.cnn_stages)
+            self.encoder = ConvEncoder(obs_space.shape, stages, config)
+        else:
+            self.encoder = VectorEncoder(obs_space.shape[0], config)
+        self.rssm = RSSM(self.encoder.out_dim, action_dim, config)
+        self.bottleneck = (bottleneck or IdentityBottleneck)(self.rssm.feat_dim)
+        latent = self.bottleneck.out_dim
+        if kind == "pixels":
+            self.decoder = ConvDecoder(latent, obs_space.shape, stages, config)
+        else:
+            self.decoder = VectorDecoder(latent, obs_space.shape[0], config)
+        self.reward = ScalarHead(latent, config, twohot)
+        self.cont = mlp(latent, config.size.units, config.size.layers, config, out=1)
+
+    def latent(self, h, z):
+        return self.bottleneck(torch.cat([h, z], -1))
+
+    def decoder_loss(self, latent: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        """Per-step observation loss: squared error summed over the observation (V3: on symlog targets for
+        vectors and on [-0.5, 0.5] pixels; V2: Normal NLL = half the squared error)."""
+        pred = self.decoder(latent)
+        if self.kind == "pixels":
+            sq = (pred - (obs.float() / 255.0 - 0.5)) ** 2
+            sq = sq.sum((-3, -2, -1))
+        else:
+            target = symlog(obs) if self.config.symlog_inputs else obs
+            sq = ((pred - target) ** 2).sum(-1)
+        return sq if self.config.version == "v3" else 0.5 * sq
+
+
+class Actor(nn.Module):
+    """π(a | s): a categorical with unimix over Discrete actions, or a Normal with tanh mean and std in
+    [min, max] over [-1, 1] actions (samples clipped with straight-through gradients)."""
+
+    def __init__(self, inp: int, action_dim: int, discrete: bool, config: DreamerConfig):
+        super().__init__()
+        self.discrete, self.config = discrete, config
+        self.net = mlp(inp, config.size.units, config.size.layers, config,
+                       out=action_dim if discrete else 2 * action_dim)
+
+    def _params(self, latent):
+        out = self.net(latent)
+        if self.discrete:
+            return unimix_logprobs(out, self.config.unimix), None
+        mean, std = out.chunk(2, -1)
+        lo, hi = self.config.action_min_std, self.config.action_max_std
+        return torch.tanh(mean), (hi - lo) * torch.sigmoid(std + 2.0) + lo
+
+    def sample(self, latent, generator, deterministic: bool = False) -> torch.Tensor:
+        a, std = self._params(latent)
+        if self.discrete:
+            if deterministic:
+                return F.one_hot(a.argmax(-1), a.shape[-1]).float()
+            return sample_onehot(a, generator, straight_through=False)
+        if deterministic:
+            return a
+        raw = a + std * torch.randn(a.shape, generator=generator)
+        return raw + (raw.clamp(-1.0, 1.0) - raw).detach()
+
+    def logp_entropy(self, latent, actions):
+        a, std = self._params(latent)
+        if self.discrete:
+            return (a * actions).sum(-1), -(a.exp() * a).sum(-1)
+        dist = torch.distributions.Normal(a, std)
+        return dist.log_prob(actions.detach()).sum(-1), dist.entropy().sum(-1)
+
+
+def _flag_grads(module: nn.Module, flag: bool) -> None:
+    for p in module.parameters():
+        p.requires_grad_(flag)
+
+
+class DreamerAgent:
+    """The agent contract the runner calls: ``learn``, ``act``, ``acting``, ``updates``, ``close``.
+
+    ``selector`` (replay seam), ``bottleneck`` (a factory ``feat_dim -> Bottleneck``) and ``behaviour_split``
+    default to DreamerV3's uniform replay, identity and "everything to both".
+    """
+
+    def __init__(self, venv, config: DreamerConfig, seed: int, *, selector: Selector | None = None,
+                 bottleneck: Callable[[int], Bottleneck] | None = None,
+                 behaviour_split: Callable[[ImaginedBatch], tuple[ImaginedBatch, ImaginedBatch]] | None = None):
+        if not isinstance(config, DreamerConfig):
+            raise TypeError(f"config must be a DreamerConfig, got {type(config).__name__}")
+        self.config, self.seed, self.venv = config, int(seed), venv
+        self.kind = check_spaces(venv.observation_space, venv.action_space, config)
+        self.discrete = isinstance(venv.action_space, gym.spaces.Discrete)
+        self.action_dim = int(venv.action_space.n) if self.discrete else int(venv.action_space.shape[0])
+        self.num_envs = venv.num_envs
+        self.obs_shape = venv.observation_space.shape
+        obs_dtype = venv.observation_space.dtype
+        store_dtype = obs_dtype if np.issubdtype(obs_dtype, np.integer) and obs_dtype.itemsize == 1 else np.float32
+        self.twohot = TwoHot(config.bins)
+        # Networks are initialised from a seed-derived stream without disturbing the caller's global RNG.
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.seed)
+            self.wm = WorldModel(venv.observation_space, self.kind, self.action_dim, config, bottleneck, self.twohot)
+            latent = self.wm.bottleneck.out_dim
+            self.actor = Actor(latent, self.action_dim, self.discrete, config)
+            self.critic = ScalarHead(latent, config, self.twohot)
+        self.slow_critic = copy.deepcopy(self.critic)
+        _flag_grads(self.slow_critic, False)
+        adam = torch.optim.AdamW if config.weight_decay > 0 else torch.optim.Adam
+        extra = {"weight_decay": config.weight_decay} if config.weight_decay > 0 else {}
+        extra["foreach"] = True
+        self.wm_opt = adam(self.wm.parameters(), lr=config.wm_lr, eps=config.wm_eps, **extra)
+        self.actor_opt = adam(self.actor.parameters(), lr=config.actor_lr, eps=config.ac_eps, **extra)
+        self.critic_opt = adam(self.critic.parameters(), lr=config.critic_lr, eps=config.ac_eps, **extra)
+        self.retnorm = ReturnNormalizer(config.retnorm_decay, config.retnorm_limit, config.retnorm_low,
+                                        config.retnorm_high)
+        self.replay = SequenceReplay(config.capacity, self.num_envs, self.obs_shape, store_dtype, self.action_dim,
+                                     config.seq_len, selector if selector is not None else
+                                     UniformSelector(config.seq_len))
+        self.split = behaviour_split or BehaviourSplit()
+        self.gen = torch.Generator().manual_seed(self.seed)               # training: latents, actions
+        self.act_gen = torch.Generator().manual_seed(self.seed + 7919)     # act(): evaluations elsewhere
+        self.rng = np.random.default_rng(self.seed)                        # replay sampling, prefill actions
+        self.py_random = random.Random(self.seed)
+        self.mode = "stochastic"
+        self.env_steps = self.wm_updates = self.policy_updates = 0
+        self._credit = 0.0
+        self._obs = None
+        self._last_ckpt = 0
+        self.last_metrics: dict[str, float] = {}
+
+    # -- acting ---------------------------------------------------------------------------------------------
+    def _obs_tensor(self, obs: np.ndarray) -> torch.Tensor:
+        if self.kind == "pixels":
+            return torch.from_numpy(np.ascontiguousarray(obs))
+        return torch.from_numpy(np.asarray(obs, dtype=np.float32))
+
+    def _env_action(self, action: torch.Tensor) -> np.ndarray:
+        if self.discrete:
+            return action.argmax(-1).numpy()
+        return action.numpy().astype(np.float32)
+
+    def _begin(self) -> None:
+        self.venv.seed(self.seed)
+        obs = self.venv.reset()
+        self._obs = obs
+        self._h, self._z = self.wm.rssm.initial(self.num_envs)
+        self._prev = torch.zeros(self.num_envs, self.action_dim)
+        self._first = np.ones(self.num_envs, dtype=bool)
+        envs = np.arange(self.num_envs)
+        self.replay.add(envs, obs, np.zeros((self.num_envs, self.action_dim)), np.zeros(self.num_envs),
+                        np.ones(self.num_envs, bool), np.zeros(self.num_envs, bool))
+
+    @torch.no_grad()
+    def _policy(self) -> torch.Tensor:
+        embed = self.wm.encoder(self._obs_tensor(self._obs))
+        self._h, self._z, _ = self.wm.rssm.obs_step(self._h, self._z, self._prev, embed,
+                                                    torch.from_numpy(self._first), self.gen)
+        if self.env_steps < self.config.prefill:
+            if self.discrete:
+                return F.one_hot(torch.from_numpy(self.rng.integers(0, self.action_dim, self.num_envs)),
+                                 self.action_dim).float()
+            return torch.from_numpy(self.rng.uniform(-1, 1, (self.num_envs, self.action_dim)).astype(np.float32))
+        latent, _ = self.wm.latent(self._h, self._z)
+        return self.actor.sample(latent, self.gen)
+
+    def _store(self, action: torch.Tensor, obs, rewards, dones, infos) -> None:
+        dones = np.asarray(dones, dtype=bool)
+        rows = obs.copy() if dones.any() else obs
+        terminal = np.zeros(self.num_envs, dtype=bool)
+        for i in np.flatnonzero(dones):
+            rows[i] = infos[i]["terminal_observation"]
+            terminal[i] = not infos[i].get("TimeLimit.truncated", False)
+        envs = np.arange(self.num_envs)
+        self.replay.add(envs, rows, action.numpy(), rewards, np.zeros(self.num_envs, bool), terminal)
+        if dones.any():
+            done = np.flatnonzero(dones)
+            self.replay.add(done, obs[done], np.zeros((len(done), self.action_dim)), np.zeros(len(done)),
+                            np.ones(len(done), bool), np.zeros(len(done), bool))
+        self._obs, self._prev, self._first = obs, action, dones
+
+    def learn(self, total_steps: int, recorder, checkpoint_path=None, checkpoint_every: int = 0) -> "DreamerAgent":
+        """Step the venv until ``total_steps`` env steps (summed over sub-envs), training at the train ratio.
+
+        After every ``venv.step`` the recorder gets ``step(env_step, rewards, dones, infos, phase)``. With
+        ``checkpoint_path``, everything needed to continue bit-identically is written atomically every
+        ``checkpoint_every`` env steps, and an existing checkpoint is restored first.
+        """
+        if checkpoint_path is not None and Path(checkpoint_path).exists():
+            self._restore(checkpoint_path, recorder)
+        elif self._obs is None:
+            self._begin()
+        ratio = self.config.updates_per_env_step()
+        while self.env_steps < total_steps:
+            action = self._policy()
+            obs, rewards, dones, infos = self.venv.step(self._env_action(action))
+            self.env_steps += self.num_envs
+            self._store(action, obs, rewards, dones, infos)
+            recorder.step(env_step=self.env_steps, rewards=rewards, dones=dones, infos=infos,
+                          phase=getattr(self.venv, "phase", 0))
+            if self.env_steps >= self.config.prefill and self.replay.can_sample():
+                self._credit += self.num_envs * ratio
+                while self._credit >= 1.0:
+                    self._update()
+                    self._credit -= 1.0
+            if (checkpoint_path is not None and checkpoint_every > 0
+                    and self.env_steps // checkpoint_every > self._last_ckpt // checkpoint_every):
+                self._last_ckpt = self.env_steps
+                self.save(checkpoint_path, recorder)
+        return self
+
+    @torch.no_grad()
+    def act(self, observation, state=None, deterministic: bool = False):
+        """One unbatched observation → (env action, recurrent state); ``state=None`` at an episode's first step.
+
+        Uses its own RNG stream and state, so the training env's RSSM state and streams are untouched.
+        """
+        obs = self._obs_tensor(np.asarray(observation)[None])
+        if state is None:
+            (h, z), prev, first = self.wm.rssm.initial(1), torch.zeros(1, self.action_dim), torch.ones(1)
+        else:
+            (h, z, prev), first = state, torch.zeros(1)
+        h, z, _ = self.wm.rssm.obs_step(h, z, prev, self.wm.encoder(obs), first, self.act_gen)
+        latent, _ = self.wm.latent(h, z)
+        action = self.actor.sample(latent, self.act_gen, deterministic=deterministic)
+        env_action = self._env_action(action)[0]
+        return (int(env_action) if self.discrete else env_action), (h, z, action)
+
+    @contextlib.contextmanager
+    def acting(self, mode: str):
+        if mode not in ("deterministic", "stochastic"):
+            raise ValueError(f"acting mode must be 'deterministic' or 'stochastic', got {mode!r}")
+        before, self.mode = self.mode, mode
+        try:
+            yield self
+        finally:
+            self.mode = before
+
+    def updates(self) -> dict:
+        return {"policy_updates": self.policy_updates, "world_model_updates": self.wm_updates}
+
+    def close(self) -> None:
+        self.replay = None
+
+    # -- learning -------------------------------------------------------------------------------------------
+    def _update(self) -> None:
+        c = self.config
+        starts, batch = self.replay.sample(c.batch_size, self.rng)
+        obs = self._obs_tensor(batch["obs"])
+        action = torch.from_numpy(batch["action"])
+        reward = torch.from_numpy(batch["reward"])
+        is_first = torch.from_numpy(batch["is_first"])
+        cont = 1.0 - torch.from_numpy(batch["is_terminal"]).float()
+
+        # World model (V3 eq. 5): prediction losses + balanced KL with free bits + bottleneck aux losses.
+        embed = self.wm.encoder(obs)
+        h, z, post, prior = self.wm.rssm.observe(embed, action, is_first, self.gen)
+        latent, aux = self.wm.latent(h, z)
+        dec = self.wm.decoder_loss(latent, obs)
+        rew = self.wm.reward.nll(latent, reward)
+        con = F.binary_cross_entropy_with_logits(self.wm.cont(latent).squeeze(-1), cont, reduction="none")
+        kl, dyn, rep = kl_loss(post, prior, c.kl_dyn, c.kl_rep, c.free_bits, c.free_bits_mode)
+        per_step = dec + rew + c.cont_scale * con + kl
+        wm_loss = per_step.mean()
+        for value in aux.values():
+            wm_loss = wm_loss + value
+        self.wm_opt.zero_grad(set_to_none=True)
+        wm_loss.backward()
+        nn.utils.clip_grad_norm_(self.wm.parameters(), c.wm_clip)
+        self.wm_opt.step()
+        self.wm_updates += 1
+
+        # Behaviour in imagination from every replayed posterior state.
+        n = c.batch_size * c.seq_len
+        imagined = self._imagine(h.detach().reshape(n, -1), z.detach().reshape(n, -1), cont.reshape(n))
+        actor_batch, critic_batch = self.split(imagined)
+        actor_loss = self._actor_loss(actor_batch)
+        self.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        nn.utils.clip_grad_norm_(self.actor.parameters(), c.ac_clip)
+        self.actor_opt.step()
+        self.policy_updates += 1
+
+        critic_loss = self._critic_loss(critic_batch)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        nn.utils.clip_grad_norm_(self.critic.parameters(), c.ac_clip)
+        self.critic_opt.step()
+        self._update_slow_critic()
+
+        with torch.no_grad():
+            td = (imagined.weights * (imagined.returns - imagined.values[:-1]).abs()).mean(0)
+            feedback = {"wm_loss": per_step.detach().numpy(), "td_error": td.reshape(c.batch_size, c.seq_len).numpy()}
+        self.replay.selector.update(starts, feedback)
+        self.last_metrics = {"wm_loss": float(wm_loss.detach()), "actor_loss": float(actor_loss.detach()),
+                             "critic_loss": float(critic_loss.detach()), "kl_dyn": float(dyn.detach().mean()),
+                             "kl_rep": float(rep.detach().mean()), "decoder": float(dec.detach().mean()),
+                             "reward": float(rew.detach().mean())}
+
+    def _imagine(self, h, z, cont0) -> ImaginedBatch:
+        """Roll the prior forward H steps with the actor; λ-returns, weights and advantages (V3 eqs. 6-11).
+
+        Discrete actions (REINFORCE) need no gradient through the rollout, so it runs under no_grad; for
+        dynamics backprop the graph runs from the actor's actions through the frozen world model to the returns.
+        """
+        c = self.config
+        backprop = (c.actor_grad_continuous if not self.discrete else c.actor_grad_discrete) == "dynamics"
+        _flag_grads(self.wm, False)
+        _flag_grads(self.critic, False)
+        try:
+            with torch.set_grad_enabled(backprop):
+                latents, actions = [self.wm.latent(h, z)[0]], []
+                for _ in range(c.horizon):
+                    a = self.actor.sample(latents[-1].detach(), self.gen)
+                    h, z = self.wm.rssm.img_step(h, z, a, self.gen)
+                    latents.append(self.wm.latent(h, z)[0])
+                    actions.append(a)
+                feats, actions = torch.stack(latents), torch.stack(actions)
+                rewards = self.wm.reward.mean(feats[1:])
+                cont = torch.sigmoid(self.wm.cont(feats[1:]).squeeze(-1))
+                critic = self.slow_critic if c.returns_from_slow else self.critic
+                values = critic.mean(feats)
+                discounts = c.gamma * cont
+                returns = lambda_returns(rewards, values, discounts, c.lam)
+        finally:
+            _flag_grads(self.wm, True)
+            _flag_grads(self.critic, True)
+        continues = torch.cat([cont0[None], cont.detach()], 0)
+        with torch.no_grad():
+            weights = torch.cumprod(torch.cat([cont0[None], discounts[:-1].detach()], 0), 0)
+            if c.return_norm == "percentile":
+                self.retnorm.update(returns)
+                scale = self.retnorm.scale()
+            else:
+                scale = torch.tensor(1.0)
+            advantages = (returns.detach() - values[:-1].detach()) / scale
+        self._scale = scale
+        return ImaginedBatch(feats=feats, actions=actions.detach(), rewards=rewards.detach(), continues=continues,
+                             values=values.detach(), returns=returns, advantages=advantages, weights=weights,
+                             start_index=torch.arange(h.shape[0]))
+
+    def _actor_loss(self, b: ImaginedBatch) -> torch.Tensor:
+        """REINFORCE  -ln π(a|s) sg(A) (discrete) or dynamics backprop -R/S (continuous), minus η H[π]."""
+        c = self.config
+        logp, entropy = self.actor.logp_entropy(b.feats[:-1].detach(), b.actions)
+        if self.discrete:
+            grad, eta = c.actor_grad_discrete, c.entropy_discrete
+        else:
+            grad, eta = c.actor_grad_continuous, c.entropy_continuous
+        if grad == "reinforce":
+            objective = logp * b.advantages
+        else:
+            objective = b.returns / self._scale
+        return -(b.weights * (objective + eta * entropy)).mean()
+
+    def _critic_loss(self, b: ImaginedBatch) -> torch.Tensor:
+        """NLL of the λ-return under the critic, plus (V3) a regulariser towards the slow critic's output."""
+        c = self.config
+        states = b.feats[:-1].detach()
+        loss = self.critic.nll(states, b.returns.detach())
+        if c.slow_critic_reg > 0:
+            with torch.no_grad():
+                slow = self.slow_critic.mean(states)
+            loss = loss + c.slow_critic_reg * self.critic.nll(states, slow)
+        return (b.weights * loss).mean()
+
+    @torch.no_grad()
+    def _update_slow_critic(self) -> None:
+        c = self.config
+        if self.wm_updates % c.slow_critic_period:
+            return
+        mix = 1.0 - c.slow_critic_decay
+        for slow, fast in zip(self.slow_critic.parameters(), self.critic.parameters()):
+            slow.mul_(1.0 - mix).add_(fast, alpha=mix)
+
+    # -- checkpoints ----------------------------------------------------------------------------------------
+    def _state(self, recorder) -> dict:
+        return {
+            "config": self.config.as_dict(),
+            "nets": {name: getattr(self, name).state_dict()
+                     for name in ("wm", "actor", "critic", "slow_critic", "wm_opt", "actor_opt", "critic_opt")},
+            "retnorm": self.retnorm.state_dict(),
+            "replay": self.replay.state_dict(),
+            "rng": {"gen": self.gen.get_state(), "act_gen": self.act_gen.get_state(),
+                    "np": self.rng.bit_generator.state, "py": self.py_random.getstate(),
+                    "torch_global": torch.get_rng_state(), "np_global": np.random.get_state()},
+            "counters": {"env_steps": self.env_steps, "wm_updates": self.wm_updates,
+                         "policy_updates": self.policy_updates, "credit": self._credit, "last_ckpt": self._last_ckpt},
+            "venv": cloudpickle.dumps(self.venv),
+            "acting": {"obs": self._obs, "h": self._h, "z": self._z, "prev": self._prev, "first": self._first},
+            "recorder": recorder.state_dict(),
+        }
+
+    def save(self, path, recorder) -> None:
+        """Write the checkpoint atomically (temp file in the same folder, then ``os.replace``)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+        with open(tmp, "wb") as f:
+            cloudpickle.dump(self._state(recorder), f)
+        os.replace(tmp, path)
+
+    def _restore(self, path, recorder) -> None:
+        with open(path, "rb") as f:
+            state = cloudpickle.load(f)
+        if state["config"] != self.config.as_dict():
+            raise ValueError(f"checkpoint {path} was written with another DreamerConfig")
+        for name, value in state["nets"].items():
+            getattr(self, name).load_state_dict(value)
+        self.retnorm.load_state_dict(state["retnorm"])
+        self.replay.load_state_dict(state["replay"])
+        rng = state["rng"]
+        self.gen.set_state(rng["gen"])
+        self.act_gen.set_state(rng["act_gen"])
+        self.rng.bit_generator.state = rng["np"]
+        self.py_random.setstate(rng["py"])
+        torch.set_rng_state(rng["torch_global"])
+        np.random.set_state(rng["np_global"])
+        counters = state["counters"]
+        self.env_steps, self.wm_updates = counters["env_steps"], counters["wm_updates"]
+        self.policy_updates, self._credit = counters["policy_updates"], counters["credit"]
+        self._last_ckpt = counters["last_ckpt"]
+        self.venv = cloudpickle.loads(state["venv"])
+        acting = state["acting"]
+        self._obs, self._h, self._z = acting["obs"], acting["h"], acting["z"]
+        self._prev, self._first = acting["prev"], acting["first"]
+        recorder.load_state_dict(state["recorder"])

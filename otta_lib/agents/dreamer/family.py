@@ -1,0 +1,99 @@
+"""The Dreamer family for the runner: ``dreamerv3`` and ``dreamerv2`` (a configuration of the same code).
+
+``agent_kwargs`` takes three keys of the family's own and any :class:`~.config.DreamerConfig` field as an
+override (``size`` as a dict of :class:`~.config.ModelSize` fields):
+
+- ``preset``: the size preset (default: the run's scale, ``smoke`` / ``small`` / ``paper``; V3 also ``xs``..``xl``);
+- ``domain`` (``dreamerv2`` only): the column of V2's hyper-parameter table, ``atari`` (discrete) or ``dmc``
+  (continuous); by default ``dmc`` on dm_control tasks and ``atari`` on NovGrid;
+- ``observation``: ``vector`` (default; NovGrid's flattened 7×7×3 symbolic view, dm_control's state) or
+  ``pixels`` (NovGrid only: the agent's partial view rendered as a 56×56 RGB image, 8-pixel tiles).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+from otta_lib.agents import envs
+from otta_lib.agents.dreamer.config import DreamerConfig, ModelSize
+
+OBSERVATIONS = ("vector", "pixels")
+PIXEL_TILE = 8  # 7 tiles of the agent's view × 8 px = 56, which halves three times to 7
+_OWN = ("preset", "domain", "observation")
+
+
+@dataclass(frozen=True)
+class DreamerAgentConfig:
+    """Dreamer's hyper-parameters and the observation it learns from."""
+
+    dreamer: DreamerConfig
+    observation: str
+
+
+def make_config(spec) -> DreamerAgentConfig:
+    kwargs = dict(spec.agent_kwargs)
+    allowed = sorted((*_OWN, *(f.name for f in fields(DreamerConfig) if f.name != "version")))
+    unknown = sorted(set(kwargs) - set(allowed))
+    if unknown:
+        raise ValueError(f"unknown {spec.agent} hyper-parameters {unknown}; allowed: {allowed}")
+    preset = kwargs.pop("preset", spec.scale)
+    observation = kwargs.pop("observation", "vector")
+    if observation not in OBSERVATIONS:
+        raise ValueError(f"unknown Dreamer observation {observation!r}; allowed: {list(OBSERVATIONS)}")
+    if observation == "pixels" and spec.is_control:
+        raise ValueError(f"{spec.novelty} is a dm_control task: Dreamer learns from its state here "
+                         f"(observation='vector'), not pixels")
+    if isinstance(kwargs.get("size"), dict):
+        kwargs["size"] = ModelSize(**kwargs["size"])
+    if spec.agent == "dreamerv2":
+        domain = kwargs.pop("domain", "dmc" if spec.is_control else "atari")
+        return DreamerAgentConfig(DreamerConfig.v2(preset, domain, **kwargs), observation)
+    if "domain" in kwargs:
+        raise ValueError("domain picks a column of DreamerV2's hyper-parameter table; dreamerv3 has one setting")
+    return DreamerAgentConfig(DreamerConfig.v3(preset, **kwargs), observation)
+
+
+def check(spec) -> None:
+    """Dreamer runs on every NovGrid (discrete actions) and dm_control (continuous) task."""
+
+
+def _wrappers(spec, config: DreamerAgentConfig) -> tuple:
+    if config.observation == "vector":
+        return envs.observation_wrappers(spec)
+    from minigrid.wrappers import ImgObsWrapper, RGBImgPartialObsWrapper
+
+    return (lambda env: RGBImgPartialObsWrapper(env, tile_size=PIXEL_TILE), ImgObsWrapper)
+
+
+class RunDreamer:
+    """A :class:`~.agent.DreamerAgent` with its training vector env, which it closes at the end."""
+
+    def __init__(self, agent, venv):
+        self.agent, self.venv = agent, venv
+
+    def learn(self, total_steps: int, recorder) -> None:
+        self.agent.learn(total_steps, recorder)
+
+    def act(self, observation, state, deterministic: bool):
+        return self.agent.act(observation, state, deterministic)
+
+    def acting(self, mode: str):
+        return self.agent.acting(mode)
+
+    def updates(self) -> dict[str, int]:
+        return self.agent.updates()
+
+    def close(self) -> None:
+        self.agent.close()
+        self.venv.close()
+
+
+def build(spec, config: DreamerAgentConfig):
+    from otta_lib.agents.dreamer.agent import DreamerAgent
+
+    venv = envs.make_train_venv(spec, _wrappers(spec, config))
+    return RunDreamer(DreamerAgent(venv, config.dreamer, spec.seed), venv)
+
+
+def make_eval_env(spec, config: DreamerAgentConfig):
+    return envs.make_eval_env(spec, _wrappers(spec, config))

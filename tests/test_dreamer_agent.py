@@ -1,0 +1,181 @@
+"""Dreamer end to end: the bottleneck seam, learning on toys, determinism, checkpoint kill/resume, and smoke runs
+on NovGrid (vector and pixel observations) and dm_control."""
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from otta_lib.agents.dreamer import DreamerAgent, DreamerConfig, IdentityBottleneck
+
+from test_dreamer_toys import Chain, Corridor, FakeRecorder, one_thread, vec  # noqa: F401
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+def _params(agent):
+    return torch.cat([p.detach().flatten() for m in (agent.wm, agent.actor, agent.critic)
+                      for p in m.parameters()])
+
+
+class ProbeBottleneck(IdentityBottleneck):
+    """Identity on the latent, plus an aux loss on a parameter nothing else uses."""
+
+    def __init__(self, feat_dim):
+        super().__init__(feat_dim)
+        self.probe = nn.Parameter(torch.ones(3))
+
+    def forward(self, feat):
+        return feat, {"probe": 10.0 * (self.probe ** 2).sum()}
+
+
+def test_bottleneck_aux_losses_reach_the_world_model_loss():
+    config = DreamerConfig.v3("smoke", prefill=64, train_ratio=16.0)
+    agent = DreamerAgent(vec(Chain), config, 0, bottleneck=ProbeBottleneck)
+    assert agent.wm.bottleneck.probe in set(agent.wm.parameters())
+    agent.learn(100, FakeRecorder())
+    assert agent.updates()["world_model_updates"] > 0
+    probe = agent.wm.bottleneck.probe.detach()
+    assert (probe < 1.0).all()                      # only the aux loss can move it: it reached the optimiser
+    assert agent.last_metrics["wm_loss"] > 10.0 * float((probe ** 2).sum()) * 0.99
+
+
+class LossLog(FakeRecorder):
+    def __init__(self, agent):
+        super().__init__()
+        self.agent, self.losses = agent, []
+
+    def step(self, **kw):
+        super().step(**kw)
+        if self.agent.last_metrics:
+            self.losses.append(self.agent.last_metrics["wm_loss"])
+
+
+def test_world_model_loss_falls_on_a_deterministic_env():
+    config = DreamerConfig.v3("smoke", prefill=100, train_ratio=32.0, free_bits=0.0)
+    agent = DreamerAgent(vec(Chain), config, 1)
+    log = LossLog(agent)
+    agent.learn(700, log)
+    first, last = np.mean(log.losses[:10]), np.mean(log.losses[-10:])
+    assert last < 0.5 * first, (first, last)
+
+
+def test_agent_solves_a_short_corridor():
+    config = DreamerConfig.v3("smoke", prefill=200, train_ratio=32.0)
+    recorder = FakeRecorder()
+    agent = DreamerAgent(vec(lambda: Corridor(7, 12)), config, 0)
+    agent.learn(1800, recorder)
+    last = recorder.episodes[-20:]
+    assert np.mean([r for _, _, r, _, _ in last]) >= 0.9
+    assert np.mean([n for _, _, _, n, _ in last]) <= 8.0          # the shortest path is 6 steps
+    # act() plays the learned policy on a fresh env, without touching the training state.
+    h_before = agent._h.clone()
+    env, total = Corridor(7, 12), 0.0
+    obs, _ = env.reset()
+    state, done = None, False
+    while not done:
+        action, state = agent.act(obs, state, deterministic=True)
+        assert isinstance(action, int)
+        obs, r, term, trunc, _ = env.step(action)
+        total, done = total + r, term or trunc
+    assert total == 1.0 and torch.equal(agent._h, h_before)
+
+
+def _run(seed, steps=400, version="v3"):
+    config = (DreamerConfig.v3 if version == "v3" else DreamerConfig.v2)("smoke", prefill=100, train_ratio=16.0)
+    recorder = FakeRecorder()
+    agent = DreamerAgent(vec(lambda: Corridor(7, 12)), config, seed)
+    agent.learn(steps, recorder)
+    return recorder.episodes, _params(agent)
+
+
+def test_same_seed_same_curve():
+    eps_a, params_a = _run(3)
+    eps_b, params_b = _run(3)
+    eps_c, params_c = _run(4)
+    assert eps_a == eps_b and torch.equal(params_a, params_b)
+    assert eps_a != eps_c and not torch.equal(params_a, params_c)
+
+
+@pytest.mark.parametrize("version", ["v3", "v2"])
+def test_checkpoint_kill_and_resume_is_identical(tmp_path, version):
+    config = (DreamerConfig.v3 if version == "v3" else DreamerConfig.v2)("smoke", prefill=100, train_ratio=16.0)
+    make = lambda: vec(lambda: Corridor(7, 12))  # noqa: E731
+    straight = FakeRecorder()
+    agent = DreamerAgent(make(), config, 5)
+    agent.learn(500, straight, checkpoint_path=tmp_path / "straight.ckpt", checkpoint_every=100)
+
+    path = tmp_path / "run.ckpt"
+    killed = FakeRecorder(raise_at=330)
+    with pytest.raises(KeyboardInterrupt):
+        DreamerAgent(make(), config, 5).learn(500, killed, checkpoint_path=path, checkpoint_every=100)
+    assert path.exists() and not list(tmp_path.glob("run.ckpt.tmp*"))
+    fresh, resumed = FakeRecorder(), DreamerAgent(make(), config, 5)
+    resumed.learn(500, fresh, checkpoint_path=path, checkpoint_every=100)
+    assert fresh.episodes == straight.episodes and len(fresh.episodes) > 10
+    assert torch.equal(_params(resumed), _params(agent))
+    assert resumed.updates() == agent.updates()
+    assert fresh.calls == straight.calls
+
+
+def test_v2_configuration_learns_the_corridor_world_model():
+    config = DreamerConfig.v2("smoke", prefill=100, train_ratio=32.0)
+    agent = DreamerAgent(vec(Chain), config, 0)
+    log = LossLog(agent)
+    agent.learn(500, log)
+    assert agent.critic.twohot is None and not agent.config.symlog_inputs
+    assert np.mean(log.losses[-10:]) < 0.5 * np.mean(log.losses[:10])
+
+
+def test_continuous_actions_train_by_dynamics_backprop():
+    config = DreamerConfig.v3("smoke", prefill=64, train_ratio=16.0)
+    agent = DreamerAgent(vec(lambda: Chain(continuous=True)), config, 0)
+    before = [p.detach().clone() for p in agent.actor.parameters()]
+    agent.learn(200, FakeRecorder())
+    assert agent.updates()["policy_updates"] > 0
+    assert any(not torch.equal(a, p) for a, p in zip(before, agent.actor.parameters()))
+    action, _ = agent.act(np.eye(4, dtype=np.float32)[0], None, deterministic=False)
+    assert action.dtype == np.float32 and action.shape == (2,) and np.abs(action).max() <= 1.0
+
+
+def _smoke(venv, steps=300):
+    config = DreamerConfig.v3("smoke", prefill=100, train_ratio=8.0)
+    recorder = FakeRecorder()
+    agent = DreamerAgent(venv, config, 0)
+    agent.learn(steps, recorder)
+    assert agent.env_steps >= steps and agent.updates()["world_model_updates"] > 0
+    assert np.isfinite(list(agent.last_metrics.values())).all()
+    return agent, recorder
+
+
+def test_smoke_novgrid_vector():
+    from otta_lib.agents.ppo import flat_image_wrappers
+    from otta_lib.novgrid import make_novgrid_sb3_vec_env
+
+    venv = make_novgrid_sb3_vec_env("DoorKeyChange", 2, size=6, injection_step=150,
+                                    wrappers=flat_image_wrappers(), max_steps=40)
+    agent, recorder = _smoke(venv)
+    assert agent.kind == "vector" and agent.replay.obs.dtype == np.uint8
+    assert {phase for *_, phase in recorder.episodes} == {0, 1}
+    action, state = agent.act(venv.observation_space.sample(), None, True)
+    assert isinstance(action, int) and 0 <= action < 7
+
+
+def test_smoke_novgrid_pixels():
+    from minigrid.wrappers import ImgObsWrapper, RGBImgPartialObsWrapper
+
+    from otta_lib.novgrid import make_novgrid_sb3_vec_env
+
+    venv = make_novgrid_sb3_vec_env("DoorKeyChange", 2, size=6, injection_step=1000,
+                                    wrappers=(RGBImgPartialObsWrapper, ImgObsWrapper), max_steps=40)
+    assert venv.observation_space.shape == (56, 56, 3)
+    agent, _ = _smoke(venv, steps=200)
+    assert agent.kind == "pixels" and agent.replay.obs.dtype == np.uint8
+
+
+def test_smoke_dm_control_state():
+    from otta_lib.control.registry import make_control_sb3_vec_env
+
+    venv = make_control_sb3_vec_env("CartpolePoleLengthIncrease", 2, injection_step=150, time_limit=1.0)
+    agent, recorder = _smoke(venv, steps=300)
+    assert not agent.discrete and agent.kind == "vector" and len(recorder.episodes) >= 2
