@@ -31,35 +31,41 @@ def novgrid_sweep(scale: str) -> list[RunSpec]:
             for s in seeds]
 
 
-# Chapter 6: WorldCloner and PPO on DoorKeyChange (DoorKey), LavaProof and LavaHurts (LavaShortcutMaze). Both
-# agents act in the same number of real envs (3), WorldCloner adding 2 imagined columns after detection (η = 0.6).
+# Chapter 6: WorldCloner, PPO and DreamerV2 on DoorKeyChange (DoorKey), LavaProof and LavaHurts
+# (LavaShortcutMaze). All agents act in the same number of real envs (3) for the same env steps, WorldCloner adding
+# 2 imagined columns after detection (η = 0.6). ``agent_kwargs`` are PPO's (both PPO agents), ``dreamer_kwargs``
+# DreamerV2's: its size preset of the same name (``small``: train ratio 16, see otta_lib.agents.dreamer.config).
 _WORLDCLONER = {
     "smoke": dict(sizes={"DoorKeyChange": 6, "LavaProof": 6, "LavaHurts": 6},
                   budgets=dict.fromkeys(("DoorKeyChange", "LavaProof", "LavaHurts"), (768, 768)),
                   n_envs=3, eval_every=768, eval_episodes=1, max_episode_steps=40,
-                  agent_kwargs={"n_steps": 128, "batch_size": 64, "n_epochs": 1}, seeds=(0,)),
+                  agent_kwargs={"n_steps": 128, "batch_size": 64, "n_epochs": 1}, seeds=(0,),
+                  dreamer_kwargs={"preset": "smoke", "train_ratio": 8.0}),
     # DoorKey-6x6 needs about 500k steps for PPO to converge (the NovGrid study); the lava maze is a fixed layout.
     "small": dict(sizes={"DoorKeyChange": 6, "LavaProof": 6, "LavaHurts": 6},
                   budgets={"DoorKeyChange": (500_000, 300_000), "LavaProof": (300_000, 300_000),
                            "LavaHurts": (300_000, 300_000)},
                   n_envs=3, eval_every=20_000, eval_episodes=5, max_episode_steps=None,
-                  agent_kwargs={"n_steps": 512}, seeds=(0, 1, 2, 3, 4)),
+                  agent_kwargs={"n_steps": 512}, seeds=(0, 1, 2, 3, 4), dreamer_kwargs={"preset": "small"}),
     # The thesis injects after 50k episodes on 8x8 grids with 3 runs; the runner injects by env steps.
     "paper": dict(sizes={"DoorKeyChange": 8, "LavaProof": 8, "LavaHurts": 8},
                   budgets=dict.fromkeys(("DoorKeyChange", "LavaProof", "LavaHurts"), (2_500_000, 2_500_000)),
                   n_envs=3, eval_every=50_000, eval_episodes=10, max_episode_steps=None,
-                  agent_kwargs={}, seeds=(0, 1, 2)),
+                  agent_kwargs={}, seeds=(0, 1, 2), dreamer_kwargs={"preset": "paper", "domain": "atari"}),
 }
+WORLDCLONER_AGENTS = ("worldcloner", "ppo", "dreamerv2")
 
 
 def worldcloner_sweep(scale: str) -> list[RunSpec]:
-    """Chapter 6's study: WorldCloner and PPO through DoorKeyChange, LavaProof and LavaHurts."""
+    """Chapter 6's study: WorldCloner, PPO and DreamerV2 through DoorKeyChange, LavaProof and LavaHurts."""
     preset = dict(_WORLDCLONER[scale])
     sizes, seeds = preset.pop("sizes"), preset.pop("seeds")
     budgets = preset.pop("budgets")  # novelty -> (steps before, steps after the injection)
+    ppo_kwargs, own_kwargs = preset.pop("agent_kwargs"), {"dreamerv2": preset.pop("dreamer_kwargs")}
     return [RunSpec(experiment="worldcloner", novelty=novelty, size=size, agent=agent, seed=seed, scale=scale,
-                    pre_steps=budgets[novelty][0], post_steps=budgets[novelty][1], **preset)
-            for novelty, size in sizes.items() for agent in ("worldcloner", "ppo") for seed in seeds]
+                    pre_steps=budgets[novelty][0], post_steps=budgets[novelty][1],
+                    agent_kwargs=own_kwargs.get(agent, ppo_kwargs), **preset)
+            for novelty, size in sizes.items() for agent in WORLDCLONER_AGENTS for seed in seeds]
 
 
 # Chapter 4: the eleven agents (PPO and ten exploration methods) through five novelties. ``paper`` is the appendix

@@ -1,0 +1,89 @@
+"""Dreamer through the runner: same RunSpec, episode table and storage as every agent, on NovGrid and dm_control."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from otta_lib.experiments import storage
+from otta_lib.experiments.presets import sweep
+from otta_lib.experiments.runner import run, train
+from otta_lib.experiments.spec import RunSpec
+
+TINY = {"preset": "smoke", "prefill": 100, "train_ratio": 8.0}
+
+
+def tiny(agent="dreamerv3", novelty="DoorKeyChange", **kwargs) -> RunSpec:
+    if novelty.startswith("Cartpole"):  # dm_control episodes are 1,000 steps
+        return RunSpec("dreamer-test", novelty, None, 1000, 1000, scale="smoke", agent=agent, n_envs=1,
+                       eval_every=1000, eval_episodes=1, agent_kwargs={**TINY, **kwargs})
+    return RunSpec("dreamer-test", novelty, 6, 300, 300, scale="smoke", agent=agent, n_envs=2, eval_every=300,
+                   eval_episodes=1, max_episode_steps=20, agent_kwargs={**TINY, **kwargs})
+
+
+@pytest.mark.parametrize("agent,novelty,observation", [("dreamerv3", "DoorKeyChange", "vector"),
+                                                       ("dreamerv2", "CartpolePoleLengthIncrease", "vector"),
+                                                       ("dreamerv3", "LavaProof", "pixels")])
+def test_a_dreamer_run_is_stored_like_any_run(tmp_path, agent, novelty, observation):
+    spec = tiny(agent, novelty, observation=observation)
+    assert run(spec, tmp_path, progress=False) == "finished"
+    table = storage.read_runs(tmp_path, experiment="dreamer-test", scale="smoke")
+    assert set(table["run_id"]) == {spec.run_id}
+    assert "world_model_updates" in table.columns and table["world_model_updates"].dtype == np.int64
+    train_rows = table[~table["eval"]]
+    assert train_rows["world_model_updates"].iloc[-1] > 0 and train_rows["policy_updates"].iloc[-1] > 0
+    assert np.all(np.diff(train_rows["world_model_updates"]) >= 0)
+    # an evaluation as the first post-novelty episode starts, before any update on post-novelty data
+    evals = table[table["eval"]]
+    first_post = evals[evals["phase"] == "post"]["env_step"].min()
+    assert spec.pre_steps <= first_post <= train_rows[train_rows["phase"] == "post"]["env_step"].min()
+    assert set(evals["eval_mode"]) == {"deterministic", "stochastic"}
+    assert train_rows["env_step"].max() <= spec.total_steps
+
+
+def test_same_seed_same_table_and_another_seed_another():
+    # the lava maze: random early actions end episodes in lava at lengths that depend on the seed
+    first, second = (train(tiny(novelty="LavaProof"), progress=False).drop(columns="wall_s") for _ in range(2))
+    pd.testing.assert_frame_equal(first, second, check_exact=True)
+    other = train(RunSpec.from_dict({**tiny(novelty="LavaProof").as_dict(), "seed": 1}), progress=False)
+    assert other["length"].tolist() != first["length"].tolist()
+
+
+def test_pixels_are_the_agents_view_rendered():
+    from otta_lib.agents import get_family
+
+    spec = tiny(observation="pixels")
+    built = get_family(spec.agent).build(spec, spec.agent_config())
+    try:
+        assert built.venv.observation_space.shape == (56, 56, 3)
+        assert built.venv.observation_space.dtype == np.uint8
+    finally:
+        built.close()
+
+
+@pytest.mark.parametrize("kwargs,message", [
+    ({"observation": "rgb"}, r"unknown Dreamer observation 'rgb'; allowed: \['vector', 'pixels'\]"),
+    ({"train_ratio": 0}, r"train_ratio"),
+    ({"domain": "atari"}, r"dreamerv3 has one setting"),
+    ({"learning_rate": 1e-3}, r"unknown dreamerv3 hyper-parameters \['learning_rate'\]; allowed: .*train_ratio"),
+    ({"preset": "huge"}, r"unknown Dreamer size preset 'huge'"),
+])
+def test_bad_dreamer_settings_are_refused_when_the_spec_is_made(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        tiny(**kwargs)
+
+
+def test_pixels_on_dm_control_are_refused():
+    with pytest.raises(ValueError, match="dm_control task: Dreamer learns from its state"):
+        tiny("dreamerv2", "CartpolePoleLengthIncrease", observation="pixels")
+
+
+@pytest.mark.parametrize("scale", ["smoke", "small", "paper"])
+def test_chapter_6_runs_dreamerv2_on_every_task_with_the_other_agents_budgets(scale):
+    specs = sweep("worldcloner", scale)
+    budget = {(s.novelty, s.seed): (s.pre_steps, s.post_steps, s.n_envs) for s in specs if s.agent == "ppo"}
+    dreamer = [s for s in specs if s.agent == "dreamerv2"]
+    assert {(s.novelty, s.seed) for s in dreamer} == set(budget)
+    assert all(budget[(s.novelty, s.seed)] == (s.pre_steps, s.post_steps, s.n_envs) for s in dreamer)
+    assert all(s.agent_config().dreamer.version == "v2" for s in dreamer)
