@@ -25,6 +25,8 @@ SB3VecNoveltyInjection``), which is when stable-baselines3 -- and torch -- get i
 
 from __future__ import annotations
 
+import inspect
+
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorWrapper
@@ -160,6 +162,15 @@ def _define_sb3_wrapper() -> type:
         def phase(self) -> int:
             """The phase of the most recently started episode (0 until the first injection point is reached)."""
             return self._book.clock.phase
+
+        def __getstate__(self):
+            # SB3's VecEnvWrapper keeps ``inspect.getmembers`` of its class, which cannot be pickled; a resumable
+            # agent's checkpoint pickles its training env mid-episode, so leave it out and rebuild it on load.
+            return {k: v for k, v in self.__dict__.items() if k != "class_attributes"}
+
+        def __setstate__(self, state):
+            self.__dict__.update(state)
+            self.class_attributes = dict(inspect.getmembers(self.__class__))
 
         def _set_next(self, index: int, phase: int) -> None:
             if self._current[index] != phase:

@@ -182,7 +182,7 @@ def fake_training(monkeypatch):
     """Replace training by a table of the spec's own, recording which specs were trained."""
     trained = []
 
-    def fake_execute(spec, progress=True):
+    def fake_execute(spec, progress=True, checkpoint_dir=None):
         trained.append(spec.run_id)
         table = episode_table(spec)
         return table, finished_manifest(spec, table)
@@ -264,7 +264,7 @@ def test_empty_filters_are_refused_rather_than_running_nothing():
 def test_a_failed_run_is_summarised_by_its_last_traceback_line(tmp_path, monkeypatch):
     import otta_lib.experiments.runner as runner
 
-    def explode(spec, progress):
+    def explode(spec, progress, checkpoint=None):
         raise RuntimeError("the lava is too hot")
     monkeypatch.setattr(runner, "train", explode)
     monkeypatch.setattr(executors, "execute", runner.execute)

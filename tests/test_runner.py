@@ -84,7 +84,7 @@ def test_paper_preset_is_the_thesis_configuration():
 def test_a_failed_run_leaves_a_traceback_and_no_shard(tmp_path, monkeypatch):
     import otta_lib.experiments.runner as runner
 
-    def explode(spec, progress):
+    def explode(spec, progress, checkpoint=None):
         raise RuntimeError("boom")
     monkeypatch.setattr(runner, "train", explode)
     assert run(SMOKE, tmp_path, progress=False) == "failed"
@@ -110,7 +110,7 @@ def test_sweep_resumes_and_retries_only_what_is_unfinished(tmp_path, monkeypatch
     specs = [replace(SMOKE, seed=s) for s in range(3)]
     calls = []
 
-    def fake_execute(spec, progress=True):
+    def fake_execute(spec, progress=True, checkpoint_dir=None):
         calls.append(spec.seed)
         manifest = {"run_id": spec.run_id, "spec": spec.as_dict(), "spec_hash": spec.spec_hash}
         if spec.seed == 1 and calls.count(1) == 1:

@@ -87,3 +87,49 @@ def test_chapter_6_runs_dreamerv2_on_every_task_with_the_other_agents_budgets(sc
     assert {(s.novelty, s.seed) for s in dreamer} == set(budget)
     assert all(budget[(s.novelty, s.seed)] == (s.pre_steps, s.post_steps, s.n_envs) for s in dreamer)
     assert all(s.agent_config().dreamer.version == "v2" for s in dreamer)
+
+
+class Killed(Exception):
+    pass
+
+
+def test_a_killed_run_resumes_from_its_checkpoint_to_the_same_table(tmp_path, monkeypatch):
+    from otta_lib.agents.base import Checkpoint
+    from otta_lib.experiments import recording
+
+    spec = tiny(novelty="LavaProof")
+    whole = train(spec, progress=False).drop(columns="wall_s")
+    checkpoint = Checkpoint(tmp_path / "run.ckpt", every=200)
+    step = recording.EpisodeRecorder.step
+
+    def dies_at_450(self, env_step, *args, **kwargs):
+        step(self, env_step, *args, **kwargs)
+        if env_step >= 450:  # after the checkpoint at 400 and before the next
+            raise Killed
+    monkeypatch.setattr(recording.EpisodeRecorder, "step", dies_at_450)
+    with pytest.raises(Killed):
+        train(spec, progress=False, checkpoint=checkpoint)
+    monkeypatch.setattr(recording.EpisodeRecorder, "step", step)
+    assert checkpoint.path.exists()
+    resumed = train(spec, progress=False, checkpoint=checkpoint).drop(columns="wall_s")
+    pd.testing.assert_frame_equal(resumed, whole, check_exact=True)
+
+
+def test_a_finished_run_leaves_no_checkpoint_and_removes_only_its_own(tmp_path, monkeypatch):
+    from otta_lib.experiments import runner
+
+    spec = tiny()
+    written = []
+    monkeypatch.setattr(runner, "checkpoint_every", lambda spec: 200)  # checkpoint during this tiny run
+    other = tmp_path / f".{spec.run_id}x.{'0' * 16}.ckpt"
+    other.write_bytes(b"another run's")
+    from otta_lib.agents.dreamer.agent import DreamerAgent
+    original = DreamerAgent.save
+
+    def recording_save(self, path, recorder):
+        written.append(path)
+        original(self, path, recorder)
+    monkeypatch.setattr(DreamerAgent, "save", recording_save)
+    assert run(spec, tmp_path, progress=False) == "finished"
+    assert written and set(written) == {storage.checkpoint_path(tmp_path, spec)}
+    assert not storage.checkpoint_path(tmp_path, spec).exists() and other.exists()

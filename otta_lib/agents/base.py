@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import importlib
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 
@@ -60,6 +61,19 @@ def close(agent) -> None:
     hook = getattr(agent, "close", None)
     if hook is not None:
         hook()
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """Where and how often (every ``every`` env steps) a resumable agent saves all it needs to go on after a kill.
+
+    An agent that can resume has ``resumable = True`` and takes ``learn(total_steps, recorder, checkpoint=...)``:
+    it restores ``path`` if it exists (its own state, its envs' and the recorder's, ``recorder.state_dict()``)
+    and goes on, so that a killed and resumed run gives the same episode table as an uninterrupted one.
+    """
+
+    path: Path
+    every: int
 
 
 @dataclass(frozen=True)

@@ -89,7 +89,7 @@ def run_sweep(specs, out_dir, executor: str = "serial", workers: int = 1, progre
     from tqdm.auto import tqdm
 
     bar = tqdm(total=len(todo), desc=f"sweep ({executor})", unit="run", disable=not progress)
-    pool = _POOLS[executor](workers, address, progress)
+    pool = _POOLS[executor](workers, address, progress, out_dir)
     pending, queue = {}, iter(todo)
     try:
         while True:
@@ -114,6 +114,7 @@ def run_sweep(specs, out_dir, executor: str = "serial", workers: int = 1, progre
             finally:
                 claim.release()
             if manifest["status"] == "finished":
+                storage.remove_checkpoints(out_dir, spec.run_id)
                 report.finished.append(spec.run_id)
             else:
                 report.failed[spec.run_id] = _last_line(manifest.get("traceback", ""))
@@ -142,15 +143,15 @@ class _SerialPool:
 
     capacity = 1
 
-    def __init__(self, workers, address, progress):
-        self.progress = progress
+    def __init__(self, workers, address, progress, out_dir):
+        self.progress, self.out_dir = progress, out_dir
 
     def submit(self, spec):
         return spec.run_id
 
     def next_done(self, pending):
         key = next(iter(pending))
-        return key, execute(pending[key][0], progress=self.progress)
+        return key, execute(pending[key][0], progress=self.progress, checkpoint_dir=self.out_dir)
 
     def close(self):
         pass
@@ -171,13 +172,13 @@ def _die_with_parent(parent: int) -> None:
 class _ProcessPool:
     """A pool of fresh interpreters (spawn: no torch or thread state inherited) that die with the sweep."""
 
-    def __init__(self, workers, address, progress):
-        self.capacity = workers
+    def __init__(self, workers, address, progress, out_dir):
+        self.capacity, self.out_dir = workers, out_dir
         self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
                                         initializer=_die_with_parent, initargs=(os.getpid(),))
 
     def submit(self, spec):
-        return self.pool.submit(execute, spec, False)
+        return self.pool.submit(execute, spec, False, self.out_dir)
 
     def next_done(self, pending):
         future = next(iter(wait(list(pending), return_when=FIRST_COMPLETED).done))
@@ -204,7 +205,7 @@ class _RayPool:
 
     RETRIES = 3
 
-    def __init__(self, workers, address, progress):
+    def __init__(self, workers, address, progress, out_dir):  # no checkpoints: a node shares no disk
         import ray  # only when chosen: ray is heavy
 
         self.ray = ray

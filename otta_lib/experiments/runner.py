@@ -21,25 +21,39 @@ from otta_lib.experiments.recording import EpisodeRecorder
 from otta_lib.experiments.spec import RunSpec
 
 
-def train(spec: RunSpec, progress: bool = True) -> pd.DataFrame:
+def checkpoint_every(spec: RunSpec) -> int:
+    """Env steps between checkpoints of a resumable agent: a tenth of the run, and never under 10,000 steps (a
+    checkpoint holds the replay buffer; a smoke run never writes one)."""
+    return max(spec.total_steps // 10, 10_000)
+
+
+def train(spec: RunSpec, progress: bool = True, checkpoint: base.Checkpoint | None = None) -> pd.DataFrame:
     """Train ``spec``'s agent through its novelty and return the episode table (not stored).
 
-    ``table.attrs`` holds what the agent adds to the manifest (WorldCloner: its detections and modes).
+    ``table.attrs`` holds what the agent adds to the manifest (WorldCloner: its detections and modes). With a
+    ``checkpoint``, an agent that can resume (``agent.resumable``) saves itself there as it goes and, if the file
+    exists, resumes from it; other agents ignore it.
     """
     torch.set_num_threads(1)  # one core per run, so N workers fit N cores and results don't depend on threads
     family, config = get_family(spec.agent), spec.agent_config()
     agent = family.build(spec, config)
     recorder = EpisodeRecorder(spec, agent, family.make_eval_env(spec, config), progress)
     try:
-        agent.learn(spec.total_steps, recorder)
+        if checkpoint is not None and getattr(agent, "resumable", False):
+            agent.learn(spec.total_steps, recorder, checkpoint=checkpoint)
+        else:
+            agent.learn(spec.total_steps, recorder)
     finally:
         recorder.close()
         base.close(agent)
     return base.finish(agent, recorder.table())
 
 
-def execute(spec: RunSpec, progress: bool = True) -> tuple[pd.DataFrame | None, dict]:
+def execute(spec: RunSpec, progress: bool = True, checkpoint_dir=None) -> tuple[pd.DataFrame | None, dict]:
     """Train ``spec``'s run and return what storage keeps of it: ``(episode table, manifest)``.
+
+    ``checkpoint_dir`` (the run folder, for executors whose workers share its disk) is where a resumable agent
+    checkpoints the run (:func:`storage.checkpoint_path`), and where it resumes from after a kill.
 
     A failure inside training gives ``(None, manifest)`` with ``status == "failed"`` and the traceback; this never
     raises for one, so a sweep goes on with its other runs. Nothing is written here: whoever collects the result
@@ -49,7 +63,9 @@ def execute(spec: RunSpec, progress: bool = True) -> tuple[pd.DataFrame | None, 
     manifest = {"run_id": spec.run_id, "spec": spec.as_dict(), "spec_hash": spec.spec_hash,
                 "seeding": seeding.SCHEME, **storage.provenance()}
     try:
-        table = train(spec, progress=progress)
+        checkpoint = None if checkpoint_dir is None else \
+            base.Checkpoint(storage.checkpoint_path(checkpoint_dir, spec), checkpoint_every(spec))
+        table = train(spec, progress=progress, checkpoint=checkpoint)
     except Exception:  # noqa: BLE001 -- recorded, reported by the sweep
         return None, {**manifest, "status": "failed", "wall_s": time.perf_counter() - start,
                       "traceback": traceback.format_exc()}
@@ -59,6 +75,8 @@ def execute(spec: RunSpec, progress: bool = True) -> tuple[pd.DataFrame | None, 
 
 def run(spec: RunSpec, out_dir, progress: bool = True) -> str:
     """Train and store one run (its shard and manifest, or a failed manifest); returns the status."""
-    table, manifest = execute(spec, progress=progress)
+    table, manifest = execute(spec, progress=progress, checkpoint_dir=out_dir)
     storage.write_result(out_dir, spec.run_id, table, manifest)
+    if manifest["status"] == "finished":
+        storage.remove_checkpoints(out_dir, spec.run_id)
     return manifest["status"]

@@ -263,6 +263,21 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+def checkpoint_path(out_dir, spec) -> Path:
+    """Where a resumable agent checkpoints ``spec``'s run in ``out_dir``: ``.RUN_ID.HASH.ckpt``, so that a run
+    whose spec changed never resumes from the old spec's checkpoint."""
+    return Path(out_dir) / f".{spec.run_id}.{spec.spec_hash[:16]}.ckpt"
+
+
+def remove_checkpoints(out_dir, run_id: str) -> list[Path]:
+    """Delete every checkpoint of ``run_id`` in ``out_dir`` (its run is stored); returns the files removed."""
+    own = re.compile(rf"^\.{re.escape(run_id)}\.[0-9a-f]{{16}}\.ckpt$")
+    removed = [p for p in Path(out_dir).glob(".*.ckpt") if own.match(p.name)]
+    for path in removed:
+        path.unlink(missing_ok=True)
+    return removed
+
+
 def remove_stale_temporaries(out_dir) -> list[Path]:
     """Delete what killed processes left: temporary files of their writes, and their released claim files.
 

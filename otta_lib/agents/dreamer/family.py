@@ -66,13 +66,22 @@ def _wrappers(spec, config: DreamerAgentConfig) -> tuple:
 
 
 class RunDreamer:
-    """A :class:`~.agent.DreamerAgent` with its training vector env, which it closes at the end."""
+    """A :class:`~.agent.DreamerAgent` for the runner: resumable from a checkpoint, and it closes its env."""
 
-    def __init__(self, agent, venv):
-        self.agent, self.venv = agent, venv
+    resumable = True
 
-    def learn(self, total_steps: int, recorder) -> None:
-        self.agent.learn(total_steps, recorder)
+    def __init__(self, agent):
+        self.agent = agent
+
+    @property
+    def venv(self):
+        return self.agent.venv  # a resumed agent trains in the env restored from its checkpoint
+
+    def learn(self, total_steps: int, recorder, checkpoint=None) -> None:
+        if checkpoint is None:
+            self.agent.learn(total_steps, recorder)
+        else:
+            self.agent.learn(total_steps, recorder, checkpoint_path=checkpoint.path, checkpoint_every=checkpoint.every)
 
     def act(self, observation, state, deterministic: bool):
         return self.agent.act(observation, state, deterministic)
@@ -92,7 +101,7 @@ def build(spec, config: DreamerAgentConfig):
     from otta_lib.agents.dreamer.agent import DreamerAgent
 
     venv = envs.make_train_venv(spec, _wrappers(spec, config))
-    return RunDreamer(DreamerAgent(venv, config.dreamer, spec.seed), venv)
+    return RunDreamer(DreamerAgent(venv, config.dreamer, spec.seed))
 
 
 def make_eval_env(spec, config: DreamerAgentConfig):
