@@ -161,3 +161,8 @@ def test_presets_and_round_trip():
 def test_corridor_toy_has_vector_and_pixel_forms():
     assert check_spaces(Corridor(pixels=True).observation_space, gym.spaces.Discrete(2),
                         DreamerConfig.v3("smoke")) == "pixels"
+
+
+def test_default_config_is_v3_small():
+    assert DreamerConfig() == DreamerConfig.v3("small")
+    assert DreamerConfig.v3("small").updates_per_env_step() == pytest.approx(8.0 / (16 * 32))

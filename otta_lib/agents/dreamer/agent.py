@@ -46,11 +46,15 @@ class ScalarHead(nn.Module):
         self.net = mlp(inp, config.size.units, config.size.layers, config, out=out, zero_out=config.zero_init_heads)
 
     def mean(self, x: torch.Tensor) -> torch.Tensor:
-        out = self.net(x)
-        return self.twohot.mean(out) if self.twohot is not None else out.squeeze(-1)
+        return self.mean_of(self.net(x))
 
     def nll(self, x: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-        out = self.net(x)
+        return self.nll_of(self.net(x), target)
+
+    def mean_of(self, out: torch.Tensor) -> torch.Tensor:
+        return self.twohot.mean(out) if self.twohot is not None else out.squeeze(-1)
+
+    def nll_of(self, out: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         if self.twohot is not None:
             return self.twohot.nll(out, target)
         return 0.5 * (out.squeeze(-1) - target.detach()) ** 2
@@ -122,6 +126,16 @@ class Actor(nn.Module):
             return a
         raw = a + std * torch.randn(a.shape, generator=generator)
         return raw + (raw.clamp(-1.0, 1.0) - raw).detach()
+
+    def sample_logp_entropy(self, latent, generator):
+        """A sample (no gradient) with its log-probability and the entropy (with gradients to the actor)."""
+        logp, std = self._params(latent)
+        if self.discrete:
+            action = sample_onehot(logp.detach(), generator, straight_through=False)
+            return action, (logp * action).sum(-1), -(logp.exp() * logp).sum(-1)
+        action = (logp + std * torch.randn(logp.shape, generator=generator)).detach().clamp(-1.0, 1.0)
+        dist = torch.distributions.Normal(logp, std)
+        return action, dist.log_prob(action).sum(-1), dist.entropy().sum(-1)
 
     def logp_entropy(self, latent, actions):
         a, std = self._params(latent)
@@ -198,7 +212,7 @@ class DreamerAgent:
     def _env_action(self, action: torch.Tensor) -> np.ndarray:
         if self.discrete:
             return action.argmax(-1).numpy()
-        return action.numpy().astype(np.float32)
+        return np.clip(action.numpy(), -1.0, 1.0).astype(np.float32)
 
     def _begin(self) -> None:
         self.venv.seed(self.seed)
@@ -300,19 +314,30 @@ class DreamerAgent:
         return {"policy_updates": self.policy_updates, "world_model_updates": self.wm_updates}
 
     def close(self) -> None:
+        """Release the training envs and the replay memory."""
+        self.venv.close()
         self.replay = None
 
     # -- learning -------------------------------------------------------------------------------------------
     def _update(self) -> None:
+        """One gradient step of the world model, then one of the actor and of the critic, on one replayed batch."""
+        starts, batch = self.replay.sample(self.config.batch_size, self.rng)
+        h, z, cont, per_step = self._world_model_step(batch)
+        td = self._behaviour_step(h, z, cont)
+        self.replay.selector.update(starts, {"wm_loss": per_step, "td_error": td})
+
+    def _world_model_step(self, batch: dict):
+        """V3 eq. 5: prediction losses + balanced KL with free bits, plus the bottleneck's aux losses.
+
+        Returns the posterior states and continue flags (detached, the imagination's start states) and the
+        per-step world-model loss (B, T) as numpy, the selector's feedback.
+        """
         c = self.config
-        starts, batch = self.replay.sample(c.batch_size, self.rng)
         obs = self._obs_tensor(batch["obs"])
         action = torch.from_numpy(batch["action"])
         reward = torch.from_numpy(batch["reward"])
         is_first = torch.from_numpy(batch["is_first"])
         cont = 1.0 - torch.from_numpy(batch["is_terminal"]).float()
-
-        # World model (V3 eq. 5): prediction losses + balanced KL with free bits + bottleneck aux losses.
         embed = self.wm.encoder(obs)
         h, z, post, prior = self.wm.rssm.observe(embed, action, is_first, self.gen)
         latent, aux = self.wm.latent(h, z)
@@ -329,10 +354,17 @@ class DreamerAgent:
         nn.utils.clip_grad_norm_(self.wm.parameters(), c.wm_clip)
         self.wm_opt.step()
         self.wm_updates += 1
-
-        # Behaviour in imagination from every replayed posterior state.
+        self.last_metrics = {"wm_loss": float(wm_loss.detach()), "kl_dyn": float(dyn.detach().mean()),
+                             "kl_rep": float(rep.detach().mean()), "decoder": float(dec.detach().mean()),
+                             "reward": float(rew.detach().mean())}
         n = c.batch_size * c.seq_len
-        imagined = self._imagine(h.detach().reshape(n, -1), z.detach().reshape(n, -1), cont.reshape(n))
+        return h.detach().reshape(n, -1), z.detach().reshape(n, -1), cont.reshape(n), per_step.detach().numpy()
+
+    def _behaviour_step(self, h, z, cont) -> np.ndarray:
+        """Imagine from every replayed posterior state, split the batch, one actor and one critic step.
+        Returns the mean weighted |λ-error| per start state, (B, T), the selector's other feedback."""
+        c = self.config
+        imagined = self._imagine(h, z, cont)
         actor_batch, critic_batch = self.split(imagined)
         actor_loss = self._actor_loss(actor_batch)
         self.actor_opt.zero_grad(set_to_none=True)
@@ -347,15 +379,11 @@ class DreamerAgent:
         nn.utils.clip_grad_norm_(self.critic.parameters(), c.ac_clip)
         self.critic_opt.step()
         self._update_slow_critic()
-
+        self.last_metrics.update(actor_loss=float(actor_loss.detach()), critic_loss=float(critic_loss.detach()),
+                                 return_scale=float(self._scale))
         with torch.no_grad():
             td = (imagined.weights * (imagined.returns - imagined.values[:-1]).abs()).mean(0)
-            feedback = {"wm_loss": per_step.detach().numpy(), "td_error": td.reshape(c.batch_size, c.seq_len).numpy()}
-        self.replay.selector.update(starts, feedback)
-        self.last_metrics = {"wm_loss": float(wm_loss.detach()), "actor_loss": float(actor_loss.detach()),
-                             "critic_loss": float(critic_loss.detach()), "kl_dyn": float(dyn.detach().mean()),
-                             "kl_rep": float(rep.detach().mean()), "decoder": float(dec.detach().mean()),
-                             "reward": float(rew.detach().mean())}
+        return td.reshape(c.batch_size, c.seq_len).numpy()
 
     def _imagine(self, h, z, cont0) -> ImaginedBatch:
         """Roll the prior forward H steps with the actor; λ-returns, weights and advantages (V3 eqs. 6-11).
@@ -367,19 +395,38 @@ class DreamerAgent:
         backprop = (c.actor_grad_continuous if not self.discrete else c.actor_grad_discrete) == "dynamics"
         _flag_grads(self.wm, False)
         _flag_grads(self.critic, False)
+        logps, entropies = [], []
         try:
             with torch.set_grad_enabled(backprop):
                 latents, actions = [self.wm.latent(h, z)[0]], []
                 for _ in range(c.horizon):
-                    a = self.actor.sample(latents[-1].detach(), self.gen)
+                    state = latents[-1].detach()
+                    if backprop:
+                        a = self.actor.sample(state, self.gen)
+                    else:
+                        # REINFORCE: the actor's outputs on the rollout are kept (with their graph) for its loss,
+                        # instead of a second forward pass over the whole trajectory.
+                        with torch.enable_grad():
+                            a, logp, entropy = self.actor.sample_logp_entropy(state, self.gen)
+                        logps.append(logp)
+                        entropies.append(entropy)
                     h, z = self.wm.rssm.img_step(h, z, a, self.gen)
                     latents.append(self.wm.latent(h, z)[0])
                     actions.append(a)
                 feats, actions = torch.stack(latents), torch.stack(actions)
                 rewards = self.wm.reward.mean(feats[1:])
                 cont = torch.sigmoid(self.wm.cont(feats[1:]).squeeze(-1))
-                critic = self.slow_critic if c.returns_from_slow else self.critic
-                values = critic.mean(feats)
+                critic_out = None
+                if backprop:
+                    values = (self.slow_critic if c.returns_from_slow else self.critic).mean(feats)
+                else:
+                    # One critic pass serves both the λ-return bootstrap and the critic loss.
+                    _flag_grads(self.critic, True)
+                    with torch.enable_grad():
+                        out = self.critic.net(feats)
+                    critic_out = out[:-1]
+                    values = (self.slow_critic.mean(feats) if c.returns_from_slow
+                              else self.critic.mean_of(out.detach()))
                 discounts = c.gamma * cont
                 returns = lambda_returns(rewards, values, discounts, c.lam)
         finally:
@@ -397,12 +444,17 @@ class DreamerAgent:
         self._scale = scale
         return ImaginedBatch(feats=feats, actions=actions.detach(), rewards=rewards.detach(), continues=continues,
                              values=values.detach(), returns=returns, advantages=advantages, weights=weights,
-                             start_index=torch.arange(h.shape[0]))
+                             start_index=torch.arange(h.shape[0]),
+                             policy_logp=torch.stack(logps) if logps else None,
+                             policy_entropy=torch.stack(entropies) if entropies else None, critic_out=critic_out)
 
     def _actor_loss(self, b: ImaginedBatch) -> torch.Tensor:
         """REINFORCE  -ln π(a|s) sg(A) (discrete) or dynamics backprop -R/S (continuous), minus η H[π]."""
         c = self.config
-        logp, entropy = self.actor.logp_entropy(b.feats[:-1].detach(), b.actions)
+        if b.policy_logp is not None:
+            logp, entropy = b.policy_logp, b.policy_entropy
+        else:
+            logp, entropy = self.actor.logp_entropy(b.feats[:-1].detach(), b.actions)
         if self.discrete:
             grad, eta = c.actor_grad_discrete, c.entropy_discrete
         else:
@@ -417,11 +469,12 @@ class DreamerAgent:
         """NLL of the λ-return under the critic, plus (V3) a regulariser towards the slow critic's output."""
         c = self.config
         states = b.feats[:-1].detach()
-        loss = self.critic.nll(states, b.returns.detach())
+        out = b.critic_out if b.critic_out is not None else self.critic.net(states)
+        loss = self.critic.nll_of(out, b.returns.detach())
         if c.slow_critic_reg > 0:
             with torch.no_grad():
                 slow = self.slow_critic.mean(states)
-            loss = loss + c.slow_critic_reg * self.critic.nll(states, slow)
+            loss = loss + c.slow_critic_reg * self.critic.nll_of(out, slow)
         return (b.weights * loss).mean()
 
     @torch.no_grad()

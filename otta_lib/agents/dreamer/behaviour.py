@@ -30,6 +30,11 @@ class ImaginedBatch:
     advantages: torch.Tensor   # (H, N) (R_t - v(s_t)) / max(1, S) (V3) or R_t - v(s_t) (V2); detached
     weights: torch.Tensor      # (H, N) cumulative discount weights (detached)
     start_index: torch.Tensor  # (N,) flat (b, t) index of the replayed start state
+    # Network outputs computed during imagination and reused by the losses (None where not cached): they carry
+    # the graph to the actor's / critic's parameters, so a split must only index them (take() does).
+    policy_logp: torch.Tensor | None = None     # (H, N) ln π(a_t | s_t)
+    policy_entropy: torch.Tensor | None = None  # (H, N) H[π(· | s_t)]
+    critic_out: torch.Tensor | None = None      # (H, N, bins or 1) critic outputs at s_0..s_{H-1}
 
     @property
     def size(self) -> int:
@@ -40,7 +45,8 @@ class ImaginedBatch:
         out = {}
         for f in fields(self):
             value = getattr(self, f.name)
-            out[f.name] = value[index] if f.name == "start_index" else value[:, index]
+            if value is not None:
+                out[f.name] = value[index] if f.name == "start_index" else value[:, index]
         return replace(self, **out)
 
 

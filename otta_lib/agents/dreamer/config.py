@@ -72,14 +72,19 @@ V2_DMC_SIZE = ModelSize(deter=200, hidden=200, stoch=32, classes=32, units=400, 
 SMOKE_SCHEDULE = dict(batch_size=8, seq_len=16, horizon=8, train_ratio=32.0, prefill=200, capacity=20_000,
                       wm_lr=1e-3, actor_lr=3e-4, critic_lr=3e-4)
 
+#: ``small``: the model and train ratio that fit an 800k-step chapter-6 run in under an hour on one core.
+SMALL_SCHEDULE = dict(batch_size=16, seq_len=32, horizon=15, train_ratio=8.0, prefill=2_000, capacity=200_000)
+
 #: The pilot behind the ``small`` preset (see :meth:`DreamerConfig.v2` / ``v3`` docstrings and bench/dreamer.py).
 SMALL_TIMING = (
-    "Pilot on this 2-core machine, one torch thread, NovGrid DoorKey-6 flat-image obs, 3 sub-envs: the small "
-    "model (GRU 128, 8x8 latents, 1x128 MLPs, ~0.5M params) with batch 16x32 and horizon 15 takes about "
-    "0.07 s per full update (world model + actor + critic) and acting runs at about 2,000 env steps/s. "
-    "Chapter 6's longest run is 800k env steps in about an hour on one core: 800k/2,000 = 400 s of acting "
-    "leaves ~3,000 s, i.e. ~40k updates, and 40k updates x 512 replayed steps / 800k env steps = train ratio "
-    "~25; we take 16 to leave headroom for the loaded machine (~25k updates, ~30 min of updates)."
+    "Pilot (otta_lib/bench/dreamer.py) on this 2-core machine while it ran background sweeps (load ~7), one "
+    "torch thread, NovGrid DoorKey-6 flat 7x7x3 view, 3 sub-envs: the small model (GRU 128, 8x8 latents, "
+    "1x128 MLPs; 0.34M parameters for V2, 0.40M for V3) with batch 16x32 and horizon 15 costs 0.20 CPU-s (V2) "
+    "/ 0.23 CPU-s (V3) per full update (world model + actor + critic; 0.29-0.34 s wall under that load) and "
+    "acts at ~3,000 env steps per CPU-s. Chapter 6's longest run is 800k env steps: acting ~270 s, and at "
+    "train ratio 8 it makes 800k x 8 / 512 = 12.5k updates x 0.2 s = ~2,500 s, about 45 min per run on one "
+    "core (LavaProof / LavaHurts, 600k steps: ~34 min). Train ratio ~11 would fill the hour exactly; 8 "
+    "leaves headroom for a loaded machine."
 )
 
 
@@ -97,9 +102,9 @@ class DreamerConfig:
     batch_size: int = 16                 # V3: 16 sequences ...
     seq_len: int = 32                    # ... of 64 steps (V3 hyper-parameter table); small: 32
     horizon: int = 15                    # imagination horizon H = 15 (V3 and V2)
-    train_ratio: float = 16.0            # replayed steps per env step (V3 §"Replay ratio"; 512 for DMC proprio)
-    prefill: int = 1000                  # random env steps before learning starts
-    capacity: int = 200_000              # replay capacity in steps (V3: 1e6)
+    train_ratio: float = 8.0             # replayed steps per env step (V3 §"Replay ratio"; 512 for DMC proprio)
+    prefill: int = 2000                  # random env steps before learning starts
+    capacity: int = 200_000              # replay steps (V3: 1e6); pixels cost H*W*C bytes each (56x56x3: 9.4 kB)
     # Returns.
     gamma: float = 0.997                 # V3: 1 - 1/333; V2: 0.999 (Atari), 0.99 (DMC)
     lam: float = 0.95                    # λ of the λ-return (both)
@@ -198,8 +203,7 @@ class DreamerConfig:
         :data:`SMALL_TIMING`. ``smoke`` is tiny. ``xs``..``xl`` are Table B.1 with the paper's batch 16×64.
         """
         base = {"smoke": dict(size=SMOKE_SIZE, **SMOKE_SCHEDULE),
-                "small": dict(size=SMALL_SIZE, batch_size=16, seq_len=32, horizon=15, train_ratio=16.0,
-                              prefill=2_000, capacity=200_000),
+                "small": dict(size=SMALL_SIZE, **SMALL_SCHEDULE),
                 "paper": dict(size=V3_SIZES["xl"], batch_size=16, seq_len=64, horizon=15, train_ratio=512.0,
                               prefill=5_000, capacity=1_000_000)}
         if size in V3_SIZES:
@@ -241,8 +245,7 @@ class DreamerConfig:
             weight_decay=1e-6,
         )
         sizes = {"smoke": dict(size=SMOKE_SIZE, **SMOKE_SCHEDULE),
-                 "small": dict(size=SMALL_SIZE, batch_size=16, seq_len=32, horizon=15, train_ratio=16.0,
-                               prefill=2_000, capacity=200_000),
+                 "small": dict(size=SMALL_SIZE, **SMALL_SCHEDULE),
                  "paper": dict(size=V2_ATARI_SIZE if atari else V2_DMC_SIZE, batch_size=16, seq_len=50,
                                horizon=15, train_ratio=50.0 if atari else 160.0,
                                prefill=50_000 if atari else 1_000, capacity=2_000_000)}

@@ -1,0 +1,210 @@
+"""Dreamer throughput on CPU: world-model updates/s, full updates/s, the replay-sampling share, acting speed.
+
+Two model sizes, each on two tasks:
+
+* the ``small`` preset (one torch thread, as a sweep runs it) and an *XS-equivalent* DreamerV3 (Table B.1 XS:
+  GRU 256, 32×32 latents, 1×256 MLPs, CNN multiplier 24; batch 16×64, horizon 15; two torch threads) -- the
+  size of sheeprl 0.8.4's ``dreamer_v3_XS`` (3.16M parameters), whose DreamerV3 does ~0.68 gradient steps/s
+  on a discrete dummy env on this machine (fp32, 2 threads; the issue's target is ≥ 2x that);
+* a discrete toy env with 64×64×3 uint8 frames (sheeprl's dummy env is pixels too) -- or, for the ``small``
+  preset, NovGrid DoorKey-6 with the flattened 7×7×3 view, the chapter-6 observation -- and dm_control cartpole
+  swing-up with its state observation (continuous actions).
+
+The replay is filled by ``prefill`` random steps through ``DreamerAgent.learn`` (no updates), then ``updates``
+world-model-only steps and ``updates`` full steps (world model + actor + critic) are timed with wall-clock time
+after one warm-up step each (wall clock, and process CPU time, which on a shared machine is the better
+estimate of what one dedicated core would take at one thread); the sampling share is replay-sampling time over full-update time. Acting speed is
+env steps/s of ``learn`` during prefill (RSSM filter + random action + env step, the policy's cost is the same
+network passes). Peak RSS is the process's maximum resident set (``resource.getrusage``), so it is the largest
+of all the configurations measured before it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import resource
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+SHEEPRL_XS_UPDATES_PER_S = 0.68
+TARGET_RATIO = 2.0
+
+
+class PixelDummy(gym.Env):
+    """Discrete(4) actions, 64×64×3 uint8 frames from a seeded generator, episodes of 128 steps, reward ±1."""
+
+    def __init__(self):
+        self.observation_space = gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
+        self.action_space = gym.spaces.Discrete(4)
+        self._rng = np.random.default_rng(0)
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        self.t = 0
+        return self._rng.integers(0, 256, (64, 64, 3), dtype=np.uint8), {}
+
+    def step(self, action):
+        self.t += 1
+        obs = self._rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
+        return obs, float(action == self.t % 4), False, self.t >= 128, {}
+
+
+class VectorDummy(gym.Env):
+    """Discrete(4) actions, a 16-d float observation from a seeded generator, episodes of 128 steps, reward ±1."""
+
+    def __init__(self):
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (16,), np.float32)
+        self.action_space = gym.spaces.Discrete(4)
+        self._rng = np.random.default_rng(0)
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        self.t = 0
+        return self._rng.standard_normal(16).astype(np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        obs = self._rng.standard_normal(16).astype(np.float32)
+        return obs, float(action == self.t % 4), False, self.t >= 128, {}
+
+
+class _NullRecorder:
+    def step(self, **_):
+        pass
+
+
+def _venv(task: str, n_envs: int):
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    if task == "pixels_dummy":
+        return DummyVecEnv([PixelDummy] * n_envs)
+    if task == "vector_dummy":
+        return DummyVecEnv([VectorDummy] * n_envs)
+    if task == "novgrid_vector":
+        from otta_lib.agents.ppo import flat_image_wrappers
+        from otta_lib.novgrid import make_novgrid_sb3_vec_env
+
+        return make_novgrid_sb3_vec_env("DoorKeyChange", n_envs, size=6, injection_step=10**9,
+                                        wrappers=flat_image_wrappers())
+    if task == "cartpole_state":
+        from otta_lib.control.registry import make_control_sb3_vec_env
+
+        return make_control_sb3_vec_env("CartpolePoleLengthIncrease", n_envs, injection_step=10**9)
+    raise ValueError(f"unknown bench task {task!r}")
+
+
+def _config(size: str, version: str = "v3"):
+    from otta_lib.agents.dreamer import DreamerConfig
+
+    # A prefill that is never reached keeps learn() to acting; 1e5 steps of replay is plenty for timing.
+    make = DreamerConfig.v3 if version == "v3" else DreamerConfig.v2
+    return make(size, prefill=10**9, capacity=100_000)
+
+
+def measure(size: str, task: str, updates: int = 10, prefill: int = 2048, threads: int = 1,
+            n_envs: int = 3, seed: int = 0, version: str = "v3") -> dict:
+    """Time one (size, task) configuration; see the module docstring."""
+    from otta_lib.agents.dreamer import DreamerAgent
+
+    torch.set_num_threads(threads)
+    config = _config(size, version)
+    agent = DreamerAgent(_venv(task, n_envs), config, seed)
+    params = sum(p.numel() for m in (agent.wm, agent.actor, agent.critic) for p in m.parameters())
+    start, cpu0 = time.perf_counter(), time.process_time()
+    agent.learn(prefill, _NullRecorder())          # prefill is never reached: acting only, no updates
+    act_rate = agent.env_steps / (time.perf_counter() - start)
+    act_cpu_rate = agent.env_steps / (time.process_time() - cpu0)
+
+    sample_s = []
+
+    def sample():
+        t0 = time.perf_counter()
+        out = agent.replay.sample(config.batch_size, agent.rng)
+        sample_s.append(time.perf_counter() - t0)
+        return out
+
+    def wm_only():
+        _, batch = sample()
+        agent._world_model_step(batch)
+
+    def full():
+        starts, batch = sample()
+        h, z, cont, per_step = agent._world_model_step(batch)
+        td = agent._behaviour_step(h, z, cont)
+        agent.replay.selector.update(starts, {"wm_loss": per_step, "td_error": td})
+
+    rates = {}
+    for name, fn in (("world_model", wm_only), ("full", full)):
+        fn()                                        # warm-up (allocator, first-call overheads)
+        sample_s.clear()
+        t0, c0 = time.perf_counter(), time.process_time()
+        for _ in range(updates):
+            fn()
+        elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
+        rates[name] = {"updates_per_s": updates / elapsed, "s_per_update": elapsed / updates,
+                       "cpu_s_per_update": cpu / updates, "sampling_share": float(np.sum(sample_s) / elapsed)}
+    agent.close()
+    row = {"version": version, "size": size, "task": task, "threads": threads, "n_envs": n_envs, "parameters": int(params),
+           "batch": [config.batch_size, config.seq_len], "horizon": config.horizon,
+           "model": config.size.__dict__, "acting_env_steps_per_s": act_rate,
+           "acting_env_steps_per_cpu_s": act_cpu_rate,
+           "world_model_cpu_s_per_update": rates["world_model"]["cpu_s_per_update"],
+           "full_cpu_s_per_update": rates["full"]["cpu_s_per_update"],
+           "world_model_updates_per_s": rates["world_model"]["updates_per_s"],
+           "full_updates_per_s": rates["full"]["updates_per_s"],
+           "s_per_full_update": rates["full"]["s_per_update"],
+           "replay_sampling_share_of_update": rates["full"]["sampling_share"],
+           "peak_rss_mib_so_far": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+    if size == "xs":
+        row["ratio_to_sheeprl_xs"] = row["full_updates_per_s"] / SHEEPRL_XS_UPDATES_PER_S
+    return row
+
+
+def main(out: str = "data/bench/dreamer.json", size: str = "small", updates: int = 6, tasks=None) -> int:
+    """The preset ``size`` (V3 and V2) at one thread; smoke; XS at two threads and at one."""
+    plan = [("v3", "smoke", "novgrid_vector", 1), ("v3", size, "novgrid_vector", 1),
+            ("v2", size, "novgrid_vector", 1), ("v3", size, "cartpole_state", 1),
+            ("v3", "xs", "vector_dummy", 2), ("v3", "xs", "cartpole_state", 2), ("v3", "xs", "vector_dummy", 1)]
+    if tasks is not None:
+        plan = [p for p in plan if p[2] in tasks]
+    rows = []
+    for version, s, task, threads in plan:
+        rows.append(measure(s, task, updates=updates, threads=threads, version=version))
+        r = rows[-1]
+        print(f"{version} {s:>6} {task:<15} {threads}thr {r['parameters'] / 1e6:6.2f}M params: "
+              f"wm {r['world_model_updates_per_s']:6.2f}/s, full {r['full_updates_per_s']:6.2f}/s "
+              f"({r['s_per_full_update']:.3f} s; CPU {r['full_cpu_s_per_update']:.3f} s), sampling {100 * r['replay_sampling_share_of_update']:.2f}%, "
+              f"acting {r['acting_env_steps_per_s']:.0f} steps/s ({r['acting_env_steps_per_cpu_s']:.0f}/CPU-s), peak RSS {r['peak_rss_mib_so_far']:.0f} MiB",
+              flush=True)
+    try:
+        load = os.getloadavg()
+    except OSError:
+        load = None
+    result = {"benchmark": "Dreamer (V3 code) CPU throughput: world-model and full updates/s, sampling share",
+              "reference": {"sheeprl_dreamer_v3_XS_updates_per_s": SHEEPRL_XS_UPDATES_PER_S,
+                            "target_ratio": TARGET_RATIO},
+              "machine": {"python": platform.python_version(), "torch": torch.__version__,
+                          "processor": platform.processor() or platform.machine()},
+              "timer": "wall clock", "load_average_at_end": load, "cpus": os.cpu_count(), "updates_timed": updates, "rows": rows,
+              "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(out).with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result, indent=2))
+    tmp.replace(out)
+    for r in rows:
+        if "ratio_to_sheeprl_xs" in r:
+            flag = "ok" if r["ratio_to_sheeprl_xs"] >= TARGET_RATIO else "BELOW TARGET"
+            print(f"XS on {r['task']} ({r['threads']} threads): {r['ratio_to_sheeprl_xs']:.2f}x sheeprl's {SHEEPRL_XS_UPDATES_PER_S}/s "
+                  f"(target >= {TARGET_RATIO}x) {flag}")
+    print(f"written to {out}")
+    return 0
