@@ -152,6 +152,17 @@ def _site(args) -> int:
     return 0
 
 
+def _evaluate(args) -> int:
+    from otta_lib.evaluation import evaluate
+
+    # A bad factory or non-agent (ValueError), failed runs (RuntimeError) or a failed card cell (ReportError)
+    # raise; main() turns them into one line on standard error.
+    result = evaluate(args.agent, args.suite, name=args.name, out=args.out, executor=args.executor,
+                      workers=args.workers, reps=args.reps, progress=not args.no_progress, address=args.address)
+    print(result)
+    return 0
+
+
 class _HelpWithDefaults(argparse.HelpFormatter):
     """Appends an option's default to its help unless the help already says it or there is none to say."""
 
@@ -233,6 +244,25 @@ def build_parser() -> argparse.ArgumentParser:
     progress_flag(p)
     p = command("site", "build the static offline HTML site of the executed notebooks", _site)
     p.add_argument("--out", default=None, help="the site folder (default: site/)")
+    p = command("evaluate", "run your agent (a factory: path/to/file.py:make or module:make) through the OTTA "
+                            "suite, then build its report card beside the thesis's agents (docs/agent_protocol.md)",
+                _evaluate)
+    p.add_argument("agent", metavar="AGENT",
+                   help="the agent's factory, 'path/to/file.py:factory' or 'package.module:factory', e.g. "
+                        "examples/a2c_agent.py:make")
+    p.add_argument("--suite", default="small", choices=SCALES,
+                   help="the suite's scale: every task with its study's budgets and seeds at that scale")
+    p.add_argument("--name", default=None, help="the agent's name on the card and its folder (default: the file's "
+                                                "or module's name, e.g. a2c_agent)")
+    p.add_argument("--out", default=None, help="the agent's run folder (default: data/evaluate/NAME/SUITE); the "
+                                               "card is OUT/report_card.ipynb, its figures and CSVs OUT/figures/")
+    p.add_argument("--executor", default="serial", choices=["serial", "process", "ray"],
+                   help="where runs train: this process, a pool of processes, or Ray tasks")
+    p.add_argument("--workers", type=_positive_int, default=1, help="runs in flight at once")
+    p.add_argument("--address", default=None, help="a Ray cluster's address (with --executor ray)")
+    p.add_argument("--reps", type=_positive_int, default=2000,
+                   help="bootstrap resamples of the card, a positive integer (50000 for the paper)")
+    progress_flag(p)
     p = command("validate", "check every run in a run folder the way the notebooks read it; lists every invalid "
                             "file and exits 1 if there is one", _validate)
     p.add_argument("dir", help="a run folder, e.g. data/runs/novgrid/small")

@@ -23,18 +23,21 @@ def build_site(site_dir=None, notebooks_dir=None) -> list[Path]:
     site_dir.mkdir(parents=True, exist_ok=True)
     exporter = HTMLExporter(template_name="lab")
     pages, links = [], []
-    for chapter in CHAPTERS.values():
-        path = notebooks_dir / chapter.notebook
+    # the chapters, then the report card of an outside agent (A2C) through the OTTA suite
+    pages_of = [(c.notebook, f"otta report {c.name}") for c in CHAPTERS.values()]
+    pages_of.append(("report_card.ipynb", "otta evaluate examples/a2c_agent.py:make"))
+    for notebook_name, command in pages_of:
+        path = notebooks_dir / notebook_name
         if not path.exists():
             continue
         notebook = nbformat.read(path, as_version=4)
         if not any(cell.get("outputs") for cell in notebook.cells if cell.cell_type == "code"):
-            raise ValueError(f"{path} has no outputs: execute it first (otta report {chapter.name})")
+            raise ValueError(f"{path} has no outputs: execute it first ({command})")
         body, _ = exporter.from_notebook_node(notebook)
-        page = site_dir / f"{Path(chapter.notebook).stem}.html"
+        page = site_dir / f"{Path(notebook_name).stem}.html"
         page.write_text(body, encoding="utf-8")
         pages.append(page)
-        links.append(f'<li><a href="{page.name}">{html.escape(chapter.notebook)}</a></li>')
+        links.append(f'<li><a href="{page.name}">{html.escape(notebook_name)}</a></li>')
     index = ("<!doctype html><html><head><meta charset='utf-8'><title>otta: the chapters</title></head><body>"
              "<h1>otta: online test-time adaptation in RL</h1><p>The executed chapter notebooks.</p>"
              f"<ul>{''.join(links)}</ul></body></html>")

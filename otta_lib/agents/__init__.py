@@ -14,6 +14,8 @@ FAMILIES: dict[str, AgentFamily] = {family.name: family for family in (
     AgentFamily("exploration", tuple(_exploration_agents(legacy=True)), "otta_lib.agents.exploration.family"),
     AgentFamily("worldcloner", ("worldcloner",), "otta_lib.agents.worldcloner.family"),
     AgentFamily("dreamer", ("dreamerv3", "dreamerv2"), "otta_lib.agents.dreamer.family"),
+    # a user's agent from its own file or module (agent_kwargs: factory, name); see docs/agent_protocol.md
+    AgentFamily("external", ("external",), "otta_lib.agents.external"),
 )}
 BASELINE = "ppo"  # the thesis's baseline: the agent of a run that names none
 
