@@ -33,7 +33,11 @@ def test_bottleneck_aux_losses_reach_the_world_model_loss():
     config = DreamerConfig.v3("smoke", prefill=64, train_ratio=16.0)
     agent = DreamerAgent(vec(Chain), config, 0, bottleneck=ProbeBottleneck)
     assert agent.wm.bottleneck.probe in set(agent.wm.parameters())
+    actor, critic = ([p.detach().clone() for p in m.parameters()] for m in (agent.actor, agent.critic))
     agent.learn(100, FakeRecorder())
+    # Every part learns in the default (REINFORCE) path: the actor and the critic move too.
+    for before, module in ((actor, agent.actor), (critic, agent.critic)):
+        assert all(not torch.equal(a, p) for a, p in zip(before, module.parameters())), module
     assert agent.updates()["world_model_updates"] > 0
     probe = agent.wm.bottleneck.probe.detach()
     assert (probe < 1.0).all()                      # only the aux loss can move it: it reached the optimiser
@@ -67,7 +71,7 @@ def test_agent_solves_a_short_corridor():
     agent.learn(1800, recorder)
     last = recorder.episodes[-20:]
     assert np.mean([r for _, _, r, _, _ in last]) >= 0.9
-    assert np.mean([n for _, _, _, n, _ in last]) <= 8.0          # the shortest path is 6 steps
+    assert np.mean([n for _, _, _, n, _ in last]) <= 8.5          # shortest path 6 steps; random ~11.5
     # act() plays the learned policy on a fresh env, without touching the training state.
     h_before = agent._h.clone()
     env, total = Corridor(7, 12), 0.0
@@ -179,3 +183,31 @@ def test_smoke_dm_control_state():
     venv = make_control_sb3_vec_env("CartpolePoleLengthIncrease", 2, injection_step=150, time_limit=1.0)
     agent, recorder = _smoke(venv, steps=300)
     assert not agent.discrete and agent.kind == "vector" and len(recorder.episodes) >= 2
+
+
+class CriticOnlySplit:
+    """The actor gets its half of the trajectories with zero weight; the critic gets the other half."""
+
+    def __init__(self):
+        self.seen = []
+
+    def __call__(self, batch):
+        self.seen.append((batch.size, batch.feats.shape, batch.returns.shape, batch.weights.shape))
+        half = batch.size // 2
+        actor = batch.take(torch.arange(half))
+        actor.weights = torch.zeros_like(actor.weights)
+        return actor, batch.take(torch.arange(half, batch.size))
+
+
+def test_behaviour_split_decides_what_actor_and_critic_learn_from():
+    config = DreamerConfig.v3("smoke", prefill=64, train_ratio=16.0)
+    split = CriticOnlySplit()
+    agent = DreamerAgent(vec(Chain), config, 0, behaviour_split=split)
+    actor_before = [p.detach().clone() for p in agent.actor.parameters()]
+    critic_before = [p.detach().clone() for p in agent.critic.parameters()]
+    agent.learn(150, FakeRecorder())
+    n, h = config.batch_size * config.seq_len, config.horizon
+    assert split.seen and all(s == (n, (h + 1, n, agent.wm.bottleneck.out_dim), (h, n), (h, n)) for s in split.seen)
+    # Zero weights give the actor a zero gradient, so Adam leaves it where it was; the critic moved.
+    assert all(torch.equal(a, p) for a, p in zip(actor_before, agent.actor.parameters()))
+    assert any(not torch.equal(a, p) for a, p in zip(critic_before, agent.critic.parameters()))

@@ -422,9 +422,9 @@ class DreamerAgent:
                 else:
                     # One critic pass serves both the λ-return bootstrap and the critic loss.
                     _flag_grads(self.critic, True)
-                    with torch.enable_grad():
+                    with torch.enable_grad():       # (slicing too: a view made under no_grad drops the graph)
                         out = self.critic.net(feats)
-                    critic_out = out[:-1]
+                        critic_out = out[:-1]
                     values = (self.slow_critic.mean(feats) if c.returns_from_slow
                               else self.critic.mean_of(out.detach()))
                 discounts = c.gamma * cont
