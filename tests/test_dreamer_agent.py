@@ -132,7 +132,8 @@ def test_v2_configuration_learns_the_corridor_world_model():
 
 
 def test_continuous_actions_train_by_dynamics_backprop():
-    config = DreamerConfig.v3("smoke", prefill=64, train_ratio=16.0)
+    # No entropy bonus: the actor can only move through the gradient of the returns via the learned dynamics.
+    config = DreamerConfig.v3("smoke", prefill=64, train_ratio=16.0, entropy_continuous=0.0)
     agent = DreamerAgent(vec(lambda: Chain(continuous=True)), config, 0)
     before = [p.detach().clone() for p in agent.actor.parameters()]
     agent.learn(200, FakeRecorder())

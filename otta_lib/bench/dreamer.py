@@ -17,6 +17,9 @@ estimate of what one dedicated core would take at one thread); the sampling shar
 env steps/s of ``learn`` during prefill (RSSM filter + random action + env step, the policy's cost is the same
 network passes). Peak RSS is the process's maximum resident set (``resource.getrusage``), so it is the largest
 of all the configurations measured before it.
+
+On a machine shared with other jobs, two torch threads are far slower than one (OpenMP threads wait on each
+other when either is descheduled): compare the XS rows at two threads with sheeprl only on an idle machine.
 """
 
 from __future__ import annotations
@@ -170,16 +173,19 @@ def measure(size: str, task: str, updates: int = 10, prefill: int = 2048, thread
     return row
 
 
-def main(out: str = "data/bench/dreamer.json", size: str = "small", updates: int = 6, tasks=None) -> int:
-    """The preset ``size`` (V3 and V2) at one thread; smoke; XS at two threads and at one."""
+def main(out: str = "data/bench/dreamer.json", size: str = "small", updates: int = 6, xs_updates: int = 3,
+         tasks=None) -> int:
+    """Smoke; the preset ``size`` (V3 and V2) at one thread; XS at one thread and at two (sheeprl's setting)."""
     plan = [("v3", "smoke", "novgrid_vector", 1), ("v3", size, "novgrid_vector", 1),
             ("v2", size, "novgrid_vector", 1), ("v3", size, "cartpole_state", 1),
-            ("v3", "xs", "vector_dummy", 2), ("v3", "xs", "cartpole_state", 2), ("v3", "xs", "vector_dummy", 1)]
+            ("v3", "xs", "vector_dummy", 1), ("v3", "xs", "cartpole_state", 1),
+            ("v3", "xs", "vector_dummy", 2), ("v3", "xs", "cartpole_state", 2)]
     if tasks is not None:
         plan = [p for p in plan if p[2] in tasks]
     rows = []
     for version, s, task, threads in plan:
-        rows.append(measure(s, task, updates=updates, threads=threads, version=version))
+        rows.append(measure(s, task, updates=xs_updates if s == "xs" else updates, threads=threads,
+                            version=version))
         r = rows[-1]
         print(f"{version} {s:>6} {task:<15} {threads}thr {r['parameters'] / 1e6:6.2f}M params: "
               f"wm {r['world_model_updates_per_s']:6.2f}/s, full {r['full_updates_per_s']:6.2f}/s "

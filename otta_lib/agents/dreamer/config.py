@@ -79,9 +79,9 @@ SMALL_SCHEDULE = dict(batch_size=16, seq_len=32, horizon=15, train_ratio=8.0, pr
 SMALL_TIMING = (
     "Pilot (otta_lib/bench/dreamer.py) on this 2-core machine while it ran background sweeps (load ~7), one "
     "torch thread, NovGrid DoorKey-6 flat 7x7x3 view, 3 sub-envs: the small model (GRU 128, 8x8 latents, "
-    "1x128 MLPs; 0.34M parameters for V2, 0.40M for V3) with batch 16x32 and horizon 15 costs 0.20 CPU-s (V2) "
-    "/ 0.23 CPU-s (V3) per full update (world model + actor + critic; 0.29-0.34 s wall under that load) and "
-    "acts at ~3,000 env steps per CPU-s. Chapter 6's longest run is 800k env steps: acting ~270 s, and at "
+    "1x128 MLPs; 0.34M parameters for V2, 0.40M for V3) with batch 16x32 and horizon 15 costs 0.16-0.20 CPU-s "
+    "(V2) / 0.23-0.27 CPU-s (V3) per full update (world model + actor + critic; 0.3-0.8 s wall under that "
+    "load) and acts at ~2,200-3,000 env steps per CPU-s. Chapter 6's longest run is 800k env steps: acting ~270 s, and at "
     "train ratio 8 it makes 800k x 8 / 512 = 12.5k updates x 0.2 s = ~2,500 s, about 45 min per run on one "
     "core (LavaProof / LavaHurts, 600k steps: ~34 min). Train ratio ~11 would fill the hour exactly; 8 "
     "leaves headroom for a loaded machine."
