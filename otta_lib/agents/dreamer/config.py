@@ -83,8 +83,11 @@ SMALL_TIMING = (
     "(V2) / 0.23-0.27 CPU-s (V3) per full update (world model + actor + critic; 0.3-0.8 s wall under that "
     "load) and acts at ~2,200-3,000 env steps per CPU-s. Chapter 6's longest run is 800k env steps: acting ~270 s, and at "
     "train ratio 8 it makes 800k x 8 / 512 = 12.5k updates x 0.2 s = ~2,500 s, about 45 min per run on one "
-    "core (LavaProof / LavaHurts, 600k steps: ~34 min). Train ratio ~11 would fill the hour exactly; 8 "
-    "leaves headroom for a loaded machine."
+    "core (LavaProof / LavaHurts, 600k steps: ~34 min). An end-to-end pilot of DreamerConfig.v2('small') "
+    "on DoorKeyChange-6x6, 3 sub-envs (2k prefill + 10k steps, 156 updates) took 0.209 CPU-s per update "
+    "including its acting, projecting 44 CPU-min for 800k steps and 33 for 600k (at load ~10 on 2 cores the "
+    "wall time was 3x the CPU time). Train ratio ~11 would fill the hour exactly; 8 leaves headroom. "
+    "Whether DreamerV2 learns DoorKey at this ratio within the chapter's budget was not piloted."
 )
 
 
