@@ -56,6 +56,10 @@ def _bench(args) -> int:
         from otta_lib.bench.worldcloner import main as bench_worldcloner
 
         return bench_worldcloner(out=args.out or "data/bench/worldcloner.json")
+    if args.target == "dreamer":
+        from otta_lib.bench.dreamer import main as bench_dreamer
+
+        return bench_dreamer(out=args.out or "data/bench/dreamer.json")
     if args.target == "imports":
         from otta_lib.bench.imports import main as bench_imports
 
@@ -198,7 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("envs", "list the registered gymnasium ids (NovGrid/ and NovControl/)", _envs)
     p.add_argument("--json", action="store_true", help="a JSON list instead of one id per line")
     p = command("bench", "run a benchmark and write its JSON table", _bench)
-    p.add_argument("target", choices=["novgrid", "runner", "worldcloner", "exploration", "imports"],
+    p.add_argument("target", choices=["novgrid", "runner", "worldcloner", "exploration", "dreamer", "imports"],
                    help="what to time")
     p.add_argument("--steps", type=int, default=2000, help="novgrid: env steps per timed repeat")
     p.add_argument("--repeats", type=int, default=9, help="novgrid: timed repeats per env (the median is kept)")
