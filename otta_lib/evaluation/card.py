@@ -131,6 +131,7 @@ def load(data_dir, suite: str, runs_dir) -> Card:
         raise ValueError(f"{data_dir} holds runs of {len(owners)} agents {sorted(owners)}; a card is one agent's")
     factory, name = owners.pop()
     by_run = dict(tuple(table.groupby("run_id")))
+    studies = {}  # folder -> (its runs, their specs), read once however many tasks share the study
     tasks = []
     for task in TASKS:
         templates = {s.seed: s for s in baseline_specs(task, suite)}
@@ -149,11 +150,14 @@ def load(data_dir, suite: str, runs_dir) -> Card:
         if not folder.is_dir() or not any(not p.name.startswith(".") for p in folder.glob("*.parquet")):
             t.study_note = f"no stored runs of the {task.study} study at {suite} scale"
         else:
-            refs = storage.read_runs(folder, experiment=task.study, scale=suite)
+            if folder not in studies:
+                runs = storage.read_runs(folder, experiment=task.study, scale=suite)
+                studies[folder] = (runs, {rid: _spec_of(folder, rid) for rid in runs["run_id"].unique()})
+            refs, ref_specs = studies[folder]
             wanted = set(reference_agents(task, suite))
             refs = refs[(refs["novelty"] == t.novelty) & refs["agent"].isin(wanted)]
             for rid, ref in refs.groupby("run_id"):
-                if setting(_spec_of(folder, rid)) != setting(first):
+                if setting(ref_specs[rid]) != setting(first):
                     t.excluded[rid] = "stored with other settings than the suite's"
                     continue
                 t.references[rid], t.reference_agent[rid] = ref, ref["agent"].iat[0]
@@ -222,7 +226,9 @@ def _iqm(values, kept: int, reps: int) -> dict:
     values = values[~np.isnan(values)]
     if not len(values):  # no kept run, or the metric undefined on every one (n: the kept runs)
         return dict(estimate=math.nan, ci_low=math.nan, ci_high=math.nan, n_runs=kept)
-    a = stats.aggregate({"x": values}, ("iqm",), reps=reps, seed=0).iloc[0]
+    # under MIN_RUNS runs no interval is shown: skip the bootstrap (the point estimate does not depend on it)
+    a = stats.aggregate({"x": values}, ("iqm",), reps=reps if len(values) >= stats.MIN_RUNS else 1,
+                        seed=0).iloc[0]
     return dict(estimate=a["estimate"], ci_low=a["ci_low"], ci_high=a["ci_high"], n_runs=int(a["n_runs"]))
 
 
@@ -331,6 +337,7 @@ def curves_figure(card: Card, runs: pd.DataFrame, reps: int):
     """The adaptation curves: per task, the IQM training return over runs on a grid of env steps since the
     injection, the agent's and PPO's with 95% CIs, the study's other agents as thin grey lines."""
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     from otta_lib import plots
 
@@ -345,6 +352,8 @@ def curves_figure(card: Card, runs: pd.DataFrame, reps: int):
         shown, others = {}, False
         for algorithm in _order(card, sub) if len(sub) else []:
             ids = sub[sub["algorithm"] == algorithm]["run_id"]
+            if ids.empty:  # the agent has no run of this task yet (a partial sweep)
+                continue
             arr = np.array([metrics.curve_on_grid(tables[r], grid, injection_step=t.template.pre_steps,
                                                   window=window) for r in ids])
             valid = ~np.isnan(arr).any(axis=0)
@@ -357,9 +366,14 @@ def curves_figure(card: Card, runs: pd.DataFrame, reps: int):
                 ax.plot(c["step"], c["estimate"], color="0.6", linewidth=0.8, alpha=0.7,
                         label=None if others else "other thesis agents (IQM)")
                 others = True
+        # the agent and PPO keep their colours on every panel, whether or not the agent has runs there yet
+        ax.set_prop_cycle(color=[plots.PALETTE[0 if label.startswith(f"{card.name} (") else 1] for label in shown]
+                          or [plots.PALETTE[0]])
         plots.learning_curves(shown, title=f"{t.task.category}: {t.novelty}\n({t.template.env_id.split('/')[-1]})",
                               ylabel=f"episode return ({window}-episode mean)", ax=ax)
         ax.legend(loc="best", fontsize=7)
+        ax.xaxis.set_major_locator(MaxNLocator(5))
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
     fig.suptitle(f"Adaptation curves of {card.name} beside the thesis's agents ({card.suite} scale): IQM over runs "
                  f"of the training return, 95% CIs")
     fig.tight_layout()
