@@ -33,6 +33,8 @@ test: $(STAMP) $(CHROMIUM)
 reproduce: $(STAMP)
 	$(VENV)/bin/otta reproduce --scale $(SCALE) --executor process --workers $(WORKERS)
 
+# The book: Jupyter Book 1.x over the committed executed notebooks (never re-executed), into site/ (gitignored);
+# builds and reads offline (book/ holds its configuration; build/book/ the generated sources).
 site: $(STAMP)
 	$(VENV)/bin/otta site
 

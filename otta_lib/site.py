@@ -1,45 +1,446 @@
-"""``make site``: an offline static HTML site of the executed chapter notebooks (nbconvert; no web at build time)."""
+"""``make site``: the offline book of the executed chapter notebooks (Jupyter Book 1.x; nothing leaves the machine).
+
+The committed notebooks are built as they are, never re-executed. ``build_site`` prepares a Jupyter Book source
+folder (``build/book/``) from ``book/`` (configuration, CSS, JS) and writes into it:
+
+- ``index.md``: the thesis's title, one card per thesis chapter (built ones link to their page, the others are
+  marked planned) and the chapters' claims ledgers gathered into one table (from ``figures/*_claims_ledger.csv``);
+- one page per executed chapter notebook: a copy whose code cells are collapsed (``hide-input``), whose figures
+  are numbered captioned figures with alt text, followed by a download link for every CSV of the chapter in
+  ``figures/`` and a provenance footer read from the run manifests (commit, scale, number of runs, date);
+- one short page per planned chapter;
+
+then runs ``jupyter-book build`` and moves the HTML into ``site/``. Jupyter Book 2 fetches its theme from the web at
+build time; 1.x does not. MathJax, require.js and thebe are switched off in ``book/_config.yml`` and the theme's
+fonts are vendored in the theme's wheel, so a built page requests nothing outside ``site/``
+(``tests/test_site.py`` checks that in headless Chromium).
+"""
 
 from __future__ import annotations
 
+import base64
+import csv
+import hashlib
 import html
+import json
+import re
+import shutil
+import subprocess
+import sys
+from collections import Counter
+from dataclasses import dataclass
+from datetime import datetime, timezone
 from pathlib import Path
 
 import nbformat
 
-from otta_lib.reports import CHAPTERS, REPO
+from otta_lib.reports import CHAPTERS, REPO, SCALES
+
+THESIS_TITLE = "Efficient Adaptation of Reinforcement Learning Agents to Sudden Environmental Change"
+BOOK_SOURCE = REPO / "book"
 
 
-def build_site(site_dir=None, notebooks_dir=None) -> list[Path]:
-    """Write one page per executed chapter notebook plus ``index.html``; returns the chapter pages.
+@dataclass(frozen=True)
+class BookChapter:
+    """A chapter of the thesis as the book shows it; it is built when ``key`` names a chapter in ``CHAPTERS``."""
 
-    Figures are the notebooks' own outputs, embedded in the pages, so the site is a folder that opens offline.
-    A notebook that was never executed is an error (a page without results would look like one with them).
+    number: int
+    key: str
+    short: str
+    title: str  # the thesis's chapter title
+    about: str  # one line for its card
+
+    @property
+    def page(self) -> str:
+        """The page's name in the book (the notebook's stem for a built chapter)."""
+        if self.key in CHAPTERS:
+            return Path(CHAPTERS[self.key].notebook).stem
+        return f"{self.number:02d}_{self.key}"
+
+
+# the thesis's result chapters, in its order (chapter titles as in its LaTeX)
+BOOK_CHAPTERS = (
+    BookChapter(3, "novgrid", "NovGrid", "Defining and Evaluating Agent Response to Novelty",
+                "Novelty injection in MiniGrid, the novelty ontology and the OTTA metrics."),
+    BookChapter(4, "exploration", "Exploration",
+                "Characteristics of Effective Exploration for Adaptation in Reinforcement Learning",
+                "Which characteristics of ten exploration methods help PPO adapt after a novelty."),
+    BookChapter(5, "dops", "DOPS", "Dual Objective Priority Sampling in Model-based Reinforcement Learning",
+                "Separate prioritised replay for the policy and the world model of a Dreamer agent."),
+    BookChapter(6, "worldcloner", "WorldCloner",
+                "Neuro-Symbolic Model-based Reinforcement Learning for Efficient Adaptation",
+                "An interval-rule world model that detects a novelty and adapts in imagination."),
+    BookChapter(7, "cbwm", "CBWM", "Concept Bottleneck World Models",
+                "A world model whose latent state is grounded in human-interpretable concepts."),
+)
+
+# CSVs in figures/ that are not named after their chapter: tables of the thesis's appendix A belong to chapter 4
+APPENDIX_CHAPTER = {"a": 4}
+VERDICTS = ("reproduced", "not reproduced", "inconclusive", "not testable at this scale")
+LEDGER_COLUMNS = ("claim", "reference", "thesis", "ours", "verdict")
+
+
+def is_built(chapter: BookChapter, notebooks_dir: Path) -> bool:
+    return chapter.key in CHAPTERS and (notebooks_dir / CHAPTERS[chapter.key].notebook).exists()
+
+
+# ---------------------------------------------------------------------------------------------------- reading
+def notebook_scale(notebook) -> str:
+    """The scale a notebook shows: its papermill parameters, else its ``parameters`` cell."""
+    scale = notebook.metadata.get("papermill", {}).get("parameters", {}).get("scale")
+    if scale is None:
+        for cell in notebook.cells:
+            if "parameters" in cell.metadata.get("tags", []):
+                found = re.search(r"""^scale\s*=\s*["'](\w+)["']""", cell.source, re.M)
+                scale = found and found.group(1)
+    if scale not in SCALES:
+        raise ValueError(f"cannot tell the notebook's scale (got {scale!r}; allowed: {list(SCALES)})")
+    return scale
+
+
+def chapter_csvs(chapter: BookChapter, scale: str, figures_dir: Path) -> list[Path]:
+    """The chapter's CSVs in ``figures_dir``: named after the chapter (``novgrid_*``, ``table_3_*``, ...), at
+    ``scale`` or at no scale."""
+    prefixes = (f"{chapter.key}_", f"table_{chapter.number}_",
+                *(f"table_{a}_" for a, n in APPENDIX_CHAPTER.items() if n == chapter.number))
+    experiment = CHAPTERS[chapter.key].experiment if chapter.key in CHAPTERS else chapter.key
+    prefixes += (f"{experiment}_",)
+    out = []
+    for path in sorted(figures_dir.glob("*.csv")):
+        tokens = set(path.stem.split("_"))
+        if path.name.startswith(prefixes) and not (tokens & (set(SCALES) - {scale})):
+            out.append(path)
+    return out
+
+
+def read_ledger(chapter: BookChapter, scale: str, figures_dir: Path) -> list[dict] | None:
+    """The rows of the chapter's claims ledger (``figures/EXPERIMENT_SCALE_claims_ledger.csv``), ``None`` if none."""
+    experiment = CHAPTERS[chapter.key].experiment
+    for stem in dict.fromkeys((f"{experiment}_{scale}", f"{chapter.key}_{scale}")):
+        path = figures_dir / f"{stem}_claims_ledger.csv"
+        if path.exists():
+            with path.open(newline="", encoding="utf-8") as f:
+                return list(csv.DictReader(f))
+    return None
+
+
+def provenance(chapter: BookChapter, scale: str, runs_root: Path) -> dict:
+    """Commit(s), scale, number of runs and date of the data behind a chapter, from its run manifests.
+
+    The runs are those ``storage.scan`` accepts in ``runs_root/EXPERIMENT/SCALE``; the commits are the manifests'
+    ``git_commit``; the date is the newest manifest's own date where it records one, else the date of the last
+    git commit that touched the run folder, else the newest manifest file's modification time.
     """
-    from nbconvert import HTMLExporter
+    from otta_lib.experiments.storage import read_manifest, scan
 
+    experiment = CHAPTERS[chapter.key].experiment
+    run_dir = runs_root / experiment / scale
+    info = {"experiment": experiment, "scale": scale, "folder": run_dir, "runs": 0, "bad_files": 0,
+            "commits": Counter(), "date": None, "date_source": None}
+    if not run_dir.is_dir():
+        return info
+    runs, problems = scan(run_dir, experiment, scale)
+    info["runs"], info["bad_files"] = len(runs), len(problems)
+    stamps = []
+    for run_id in runs:
+        manifest = read_manifest(run_dir, run_id) or {}
+        info["commits"][manifest.get("git_commit") or "unknown"] += 1
+        for key in ("finished_at", "finished", "date", "created_at", "timestamp"):
+            if isinstance(manifest.get(key), str):
+                stamps.append(manifest[key][:10])
+                break
+    if stamps:
+        info["date"], info["date_source"] = max(stamps), "run manifests"
+        return info
+    try:
+        date = subprocess.run(["git", "log", "-1", "--format=%cs", "--", str(run_dir)], capture_output=True,
+                              text=True, cwd=run_dir, timeout=30).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        date = ""
+    if date:
+        info["date"], info["date_source"] = date, "the commit of the run data"
+    elif runs:
+        newest = max((run_dir / f"{r}.json").stat().st_mtime for r in runs)
+        info["date"] = datetime.fromtimestamp(newest, timezone.utc).strftime("%Y-%m-%d")
+        info["date_source"] = "the manifests' files"
+    return info
+
+
+def png_title(data: bytes) -> str | None:
+    """A PNG's own ``Title`` (or ``Description``) text chunk, if the figure was saved with one."""
+    from io import BytesIO
+
+    from PIL import Image
+
+    try:
+        info = Image.open(BytesIO(data)).info
+    except OSError:
+        return None
+    for key in ("Title", "Description", "title", "description"):
+        if isinstance(info.get(key), str) and info[key].strip():
+            return " ".join(info[key].split())
+    return None
+
+
+def figure_label(stem: str, chapter: BookChapter, scale: str) -> str:
+    """A readable name from a figure's file name (``exploration_small_learning_curves_all`` -> Learning curves,
+    all)."""
+    words = [w for w in stem.split("_") if w not in (chapter.key, CHAPTERS[chapter.key].experiment, scale)]
+    text = " ".join(words) or stem
+    return text[:1].upper() + text[1:]
+
+
+# ---------------------------------------------------------------------------------------------------- writing
+def _esc(text) -> str:
+    return html.escape("" if text is None else str(text))
+
+
+def _verdict_badge(verdict: str) -> str:
+    slug = re.sub(r"[^a-z]+", "-", (verdict or "").lower()).strip("-") or "none"
+    return f'<span class="otta-verdict otta-verdict-{slug}">{_esc(verdict)}</span>'
+
+
+def _md_output(text: str) -> dict:
+    return nbformat.v4.new_output("display_data", data={"text/markdown": text, "text/plain": ""})
+
+
+def _download_list(paths: list[Path], rel: str) -> str:
+    return "\n".join(f"- {{download}}`{p.name} <{rel}/{p.name}>`" for p in paths)
+
+
+def _provenance_html(info: dict) -> str:
+    commits = info["commits"]
+    if commits:
+        shown = ", ".join(f"<code>{_esc(c[:10])}</code> ({n} run{'s' * (n != 1)})" for c, n in commits.most_common(3))
+        if len(commits) > 3:
+            shown += f" and {len(commits) - 3} more"
+    else:
+        shown = "none"
+    date = f"{_esc(info['date'])} ({_esc(info['date_source'])})" if info["date"] else "unknown"
+    folder = info["folder"]
+    try:
+        folder = folder.relative_to(REPO)
+    except ValueError:
+        pass
+    bad = f" ({info['bad_files']} invalid files left out)" if info["bad_files"] else ""
+    return ('<div class="otta-provenance" id="provenance">\n'
+            '<p class="otta-provenance-title">Provenance of the data on this page</p>\n<dl>\n'
+            f"<dt>Scale</dt><dd><code>{_esc(info['scale'])}</code></dd>\n"
+            f"<dt>Runs</dt><dd><span class=\"otta-runs\">{info['runs']}</span> finished runs of "
+            f"<code>{_esc(info['experiment'])}</code> in <code>{_esc(folder)}</code>{bad}</dd>\n"
+            f"<dt>Commit</dt><dd>{shown}</dd>\n"
+            f"<dt>Date of the data</dt><dd>{date}</dd>\n"
+            "</dl>\n</div>")
+
+
+def chapter_page(chapter: BookChapter, notebook_path: Path, figures_dir: Path, runs_root: Path, out_dir: Path
+                 ) -> tuple[Path, dict]:
+    """Write the book's copy of a chapter notebook into ``out_dir``; returns its path and a summary for the cards."""
+    notebook = nbformat.read(notebook_path, as_version=4)
+    if not any(cell.get("outputs") for cell in notebook.cells if cell.cell_type == "code"):
+        raise ValueError(f"{notebook_path} has no outputs: execute it first (otta report {chapter.key})")
+    scale = notebook_scale(notebook)
+    known = {hashlib.sha256(p.read_bytes()).hexdigest(): p.stem for p in figures_dir.glob("*.png")}
+    (out_dir / "figures").mkdir(parents=True, exist_ok=True)
+    cells, number = [], 0
+    for cell in notebook.cells:
+        tags = list(cell.metadata.get("tags", []))
+        if "injected-parameters" in tags:
+            continue  # papermill's copy of the parameters cell; the parameters cell itself stays (collapsed)
+        if cell.cell_type == "code":
+            if "hide-input" not in tags and "remove-input" not in tags:
+                tags.append("hide-input")
+            cell.metadata["tags"] = tags
+            outputs = []
+            for output in cell.get("outputs", []):
+                data = output.get("data", {})
+                if output.get("output_type") in ("display_data", "execute_result") and "image/png" in data:
+                    number += 1
+                    png = base64.b64decode(data["image/png"])
+                    stem = known.get(hashlib.sha256(png).hexdigest())
+                    name = stem or f"{chapter.page}_figure_{number}"
+                    (out_dir / "figures" / f"{name}.png").write_bytes(png)
+                    title = png_title(png) or (figure_label(stem, chapter, scale) if stem else f"Figure {number}")
+                    pdf = figures_dir / f"{stem}.pdf" if stem else None
+                    links = []
+                    if pdf is not None and pdf.exists():
+                        shutil.copy2(pdf, out_dir / "figures" / pdf.name)
+                        links.append(f"{{download}}`PDF <figures/{pdf.name}>`")
+                    links.append(f"{{download}}`PNG <figures/{name}.png>`")
+                    alt = title.replace("\n", " ").replace('"', "'")
+                    outputs.append(_md_output(
+                        f":::{{figure}} figures/{name}.png\n:alt: {alt}\n:name: fig-{chapter.key}-{number}\n"
+                        f":figclass: otta-figure\n\n**Figure {number}.** {title} ({', '.join(links)})\n:::\n"))
+                else:
+                    outputs.append(output)
+            cell.outputs = outputs
+        cells.append(cell)
+    notebook.cells = cells
+    csvs = chapter_csvs(chapter, scale, figures_dir)
+    for path in csvs:
+        shutil.copy2(path, out_dir / "figures" / path.name)
+    info = provenance(chapter, scale, runs_root)
+    downloads = (_download_list(csvs, "figures") if csvs
+                 else "No CSV of this chapter in `figures/` yet.")
+    notebook.cells.append(nbformat.v4.new_markdown_cell(
+        "## Data of this chapter\n\nEvery table of this chapter as CSV (written by the notebook into `figures/`):\n\n"
+        f"{downloads}\n", metadata={"tags": ["otta-downloads"]}))
+    notebook.cells.append(nbformat.v4.new_markdown_cell(_provenance_html(info)))
+    # the kernel is never started; a plain name keeps Sphinx from looking one up
+    notebook.metadata.pop("papermill", None)
+    page = out_dir / f"{chapter.page}.ipynb"
+    nbformat.write(notebook, page)
+    heading = next((c.source.splitlines()[0].lstrip("# ").strip() for c in notebook.cells
+                    if c.cell_type == "markdown" and c.source.startswith("# ")), chapter.title)
+    return page, {"scale": scale, "ledger": read_ledger(chapter, scale, figures_dir), "provenance": info,
+                  "figures": number, "csvs": csvs, "heading": heading}
+
+
+def planned_page(chapter: BookChapter, out_dir: Path) -> Path:
+    page = out_dir / f"{chapter.page}.md"
+    page.write_text(
+        f"# Chapter {chapter.number} — {chapter.short} (planned)\n\n"
+        f"```{{admonition}} Planned\n:class: otta-planned\nThe notebook of Chapter {chapter.number}, "
+        f"*{chapter.title}*, is not built yet: this chapter has no figures, tables or claims ledger here.\n```\n\n"
+        f"{chapter.about}\n", encoding="utf-8")
+    return page
+
+
+def _card(chapter: BookChapter, summary: dict | None) -> str:
+    if summary is None:
+        return (f":::{{grid-item-card}} Chapter {chapter.number} — {chapter.short}\n:class-card: otta-card "
+                f"otta-card-planned\n\n**{chapter.title}**\n\n{chapter.about}\n\n"
+                f'<span class="otta-badge otta-badge-planned">planned</span>\n:::\n')
+    ledger = summary["ledger"] or []
+    counts = Counter(row.get("verdict", "") for row in ledger)
+    verdicts = ", ".join(f"{n} {v}" for v, n in counts.most_common()) or "no claims ledger yet"
+    info = summary["provenance"]
+    return (f":::{{grid-item-card}} Chapter {chapter.number} — {chapter.short}\n:link: {chapter.page}\n"
+            f":link-type: doc\n:class-card: otta-card otta-card-built\n\n**{chapter.title}**\n\n{chapter.about}\n\n"
+            f'<span class="otta-badge otta-badge-built">{_esc(summary["scale"])} scale · {info["runs"]} runs</span>'
+            f"\n\n{len(ledger)} claims: {verdicts}.\n:::\n")
+
+
+def _ledger_table(rows: list[tuple[BookChapter, dict | None]]) -> str:
+    head = "".join(f"<th>{h}</th>" for h in ("Chapter", "Claim", "Verdict", "Thesis", "Ours (IQM [95% CI], n)"))
+    body = []
+    for chapter, summary in rows:
+        link = f'<a href="{chapter.page}.html">{chapter.number} — {_esc(chapter.short)}</a>'
+        if summary is None:
+            body.append(f'<tr class="otta-ledger-planned"><td>{link}</td><td>{_esc(chapter.title)}: no notebook '
+                        f"yet</td><td>{_verdict_badge('planned')}</td><td></td><td></td></tr>")
+            continue
+        ledger = summary["ledger"]
+        if not ledger:
+            body.append(f"<tr><td>{link}</td><td>the notebook writes no claims ledger yet</td><td></td><td></td>"
+                        "<td></td></tr>")
+            continue
+        for row in ledger:
+            claim = _esc(row.get("claim"))
+            if row.get("reference"):
+                claim += f'<br><span class="otta-ref">{_esc(row["reference"])}</span>'
+            body.append(f"<tr><td>{link}</td><td>{claim}</td><td>{_verdict_badge(row.get('verdict', ''))}</td>"
+                        f"<td>{_esc(row.get('thesis'))}</td><td>{_esc(row.get('ours'))}</td></tr>")
+    return ('<div class="otta-table-scroll"><table class="otta-ledger" id="claims-ledger">\n'
+            f"<thead><tr>{head}</tr></thead>\n<tbody>\n" + "\n".join(body) + "\n</tbody></table></div>")
+
+
+def landing_page(rows: list[tuple[BookChapter, dict | None]], out_dir: Path) -> Path:
+    cards = "\n".join(_card(c, s) for c, s in rows)
+    built = [s for _, s in rows if s is not None]
+    counts = Counter(r.get("verdict", "") for s in built for r in (s["ledger"] or []))
+    tally = ", ".join(f"{n} {v}" for v, n in counts.most_common())
+    page = out_dir / "index.md"
+    page.write_text(f"""# {THESIS_TITLE}
+
+```{{div}} otta-lede
+The executable artifact of the thesis: each result chapter is a notebook that regenerates the chapter's figures and
+tables from the `otta_lib` library and the runs in `data/runs/`, with the thesis's own numbers beside ours. Every
+number on these pages comes from the committed executed notebooks (`make site` builds this book from them without
+re-executing anything); `make reproduce` regenerates them.
+```
+
+## Chapters
+
+::::{{grid}} 1 2 3 3
+:gutter: 3
+:class-container: otta-cards
+
+{cards}
+::::
+
+## Claims ledger
+
+Each chapter opens with its claims ledger: the thesis's claim and number, ours (IQM [95% CI], n) and a verdict
+(reproduced / not reproduced / inconclusive / not testable at this scale) computed by one rule from the
+confidence intervals. Gathered here from the chapters' `figures/*_claims_ledger.csv`; in all, {tally or "no claims yet"}.
+
+{_ledger_table(rows)}
+""", encoding="utf-8")
+    return page
+
+
+def write_book_source(src: Path, notebooks_dir: Path, figures_dir: Path, runs_root: Path) -> list[str]:
+    """Fill ``src`` with the book's configuration, pages and table of contents; returns the built chapters' pages."""
+    if src.exists():
+        shutil.rmtree(src)
+    shutil.copytree(BOOK_SOURCE, src)
+    rows, built = [], []
+    for chapter in BOOK_CHAPTERS:
+        if is_built(chapter, notebooks_dir):
+            _, summary = chapter_page(chapter, notebooks_dir / CHAPTERS[chapter.key].notebook, figures_dir,
+                                      runs_root, src)
+            built.append(chapter.page)
+        else:
+            planned_page(chapter, src)
+            summary = None
+        rows.append((chapter, summary))
+    landing_page(rows, src)
+    # short titles in the sidebar and prev/next; the page's own heading stays its title
+    toc = {"format": "jb-book", "root": "index",
+           "chapters": [{"file": c.page, "title": f"Chapter {c.number} — {c.short}"
+                         + ("" if c.page in built else " (planned)")} for c in BOOK_CHAPTERS]}
+    (src / "_toc.yml").write_text(json.dumps(toc, indent=2) + "\n", encoding="utf-8")  # JSON is YAML
+    return built
+
+
+def build_site(site_dir=None, notebooks_dir=None, figures_dir=None, runs_root=None, build_dir=None,
+               quiet=True) -> list[Path]:
+    """Build the book into ``site_dir`` (default ``site/``); returns the chapter pages (HTML) that were built.
+
+    A chapter notebook that was never executed is an error (a page without results would look like one with them).
+    The notebooks are not executed here. Sphinx warnings are errors only where they break a page: a failed build
+    raises with Jupyter Book's output.
+    """
     site_dir = Path(site_dir) if site_dir else REPO / "site"
     notebooks_dir = Path(notebooks_dir) if notebooks_dir else REPO / "notebooks"
-    site_dir.mkdir(parents=True, exist_ok=True)
-    exporter = HTMLExporter(template_name="lab")
-    pages, links = [], []
-    # the chapters, then the report card of an outside agent (A2C) through the OTTA suite
-    pages_of = [(c.notebook, f"otta report {c.name}") for c in CHAPTERS.values()]
-    pages_of.append(("report_card.ipynb", "otta evaluate examples/a2c_agent.py:make"))
-    for notebook_name, command in pages_of:
-        path = notebooks_dir / notebook_name
-        if not path.exists():
-            continue
-        notebook = nbformat.read(path, as_version=4)
-        if not any(cell.get("outputs") for cell in notebook.cells if cell.cell_type == "code"):
-            raise ValueError(f"{path} has no outputs: execute it first ({command})")
-        body, _ = exporter.from_notebook_node(notebook)
-        page = site_dir / f"{Path(notebook_name).stem}.html"
-        page.write_text(body, encoding="utf-8")
-        pages.append(page)
-        links.append(f'<li><a href="{page.name}">{html.escape(notebook_name)}</a></li>')
-    index = ("<!doctype html><html><head><meta charset='utf-8'><title>otta: the chapters</title></head><body>"
-             "<h1>otta: online test-time adaptation in RL</h1><p>The executed chapter notebooks.</p>"
-             f"<ul>{''.join(links)}</ul></body></html>")
-    (site_dir / "index.html").write_text(index, encoding="utf-8")
-    return pages
+    figures_dir = Path(figures_dir) if figures_dir else REPO / "figures"
+    runs_root = Path(runs_root) if runs_root else REPO / "data" / "runs"
+    build_dir = Path(build_dir) if build_dir else REPO / "build" / "book"
+    src = build_dir / "src"
+    built = write_book_source(src, notebooks_dir, figures_dir, runs_root)
+    out = build_dir / "out"
+    if out.exists():
+        shutil.rmtree(out)
+    command = [str(Path(sys.executable).with_name("jupyter-book")), "build", str(src), "--path-output", str(out),
+               "--builder", "html", "--keep-going"]
+    if not Path(command[0]).exists():
+        command[:1] = [sys.executable, "-m", "jupyter_book"]
+    result = subprocess.run(command, capture_output=True, text=True)
+    html_dir = out / "_build" / "html"
+    if result.returncode != 0 or not (html_dir / "index.html").exists():
+        raise RuntimeError(f"jupyter-book build failed ({result.returncode}):\n{result.stdout[-4000:]}\n"
+                           f"{result.stderr[-4000:]}")
+    if not quiet:
+        print(result.stdout[-2000:])
+    for junk in (".buildinfo", ".doctrees", "_sources", "reports"):
+        path = html_dir / junk
+        if path.is_dir():
+            shutil.rmtree(path)
+        elif path.exists():
+            path.unlink()
+    if site_dir.exists():
+        shutil.rmtree(site_dir)
+    site_dir.parent.mkdir(parents=True, exist_ok=True)
+    shutil.move(str(html_dir), str(site_dir))
+    return [site_dir / f"{page}.html" for page in built]

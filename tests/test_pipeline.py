@@ -1,11 +1,8 @@
-"""End to end at smoke scale: sweep -> shards -> notebook executed by papermill -> figures and tables; the site."""
+"""End to end at smoke scale: sweep -> shards -> notebook executed by papermill -> figures and tables.
+
+The book built from the notebooks is tested in test_site.py."""
 
 from __future__ import annotations
-
-import re
-import shutil
-import subprocess
-from pathlib import Path
 
 import nbformat
 import pytest
@@ -13,9 +10,7 @@ import pytest
 from otta_lib.experiments.executors import run_sweep
 from otta_lib.experiments.presets import sweep
 from otta_lib.reports import CHAPTERS, execute_notebook, get_chapter
-from otta_lib.site import build_site
 
-CHAPTER_NUMBER = {"novgrid": 3, "exploration": 4, "worldcloner": 6}
 # what each chapter's notebook must write at smoke scale
 FIGURES = {
     "novgrid": ["novgrid_novelties_before_after", "novgrid_smoke_learning_curves", "novgrid_smoke_metrics_illustration"],
@@ -69,33 +64,3 @@ def test_notebook_runs_on_smoke_data_and_writes_its_figures_and_tables(executed,
 def test_unknown_chapter_is_refused():
     with pytest.raises(ValueError, match="unknown chapter 'chess'; allowed"):
         get_chapter("chess")
-
-
-CHROMIUM = shutil.which("chromium")
-CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                  "--enable-logging=stderr", "--v=0", "--virtual-time-budget=10000", "--dump-dom"]
-
-
-def test_site_pages_render_in_a_browser_with_their_figures(executed, tmp_path):
-    assert CHROMIUM, "the site test needs Debian's chromium: `make test` installs it (apt-get install chromium)"
-    _, outs = executed
-    out = outs["novgrid"]
-    pages = build_site(tmp_path / "site", notebooks_dir=out.parent)
-    assert [p.name for p in pages] == sorted(Path(get_chapter(c).notebook).with_suffix(".html").name for c in CHAPTERS)
-    for page in pages + [tmp_path / "site" / "index.html"]:
-        result = subprocess.run([CHROMIUM, *CHROMIUM_FLAGS, f"--user-data-dir={tmp_path / 'profile'}", page.as_uri()],
-                                capture_output=True, text=True, timeout=180)
-        assert result.returncode == 0, result.stderr[-2000:]
-        dom = result.stdout
-        page_errors = [line for line in result.stderr.splitlines()
-                       if "CONSOLE" in line and re.search(r"Uncaught|Error", line)]
-        assert not page_errors, page_errors
-        if page.name == "index.html":
-            for chapter in CHAPTERS:
-                assert f'href="{Path(get_chapter(chapter).notebook).with_suffix(".html").name}"' in dom
-            continue
-        chapter = next(c for c in CHAPTERS if page.stem == Path(get_chapter(c).notebook).stem)
-        assert "<h1" in dom and f"Chapter {CHAPTER_NUMBER[chapter]}" in dom
-        images = re.findall(r'<img[^>]+src="data:image/png;base64,([A-Za-z0-9+/=]{1000,})"', dom)
-        assert len(images) >= len(FIGURES[chapter]), f"{page.name}: {len(images)} rendered figures"

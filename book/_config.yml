@@ -1,0 +1,68 @@
+# Jupyter Book 1.x configuration of the otta book. `otta site` (make site) copies this folder into build/book/,
+# adds the landing page, the chapter pages (the committed executed notebooks, never re-executed) and _toc.yml,
+# and builds the HTML into site/. Everything the pages load is in the built folder: no request leaves the machine.
+title: "Efficient Adaptation of RL Agents to Sudden Environmental Change"
+author: "otta"
+copyright: ""
+only_build_toc_files: true
+exclude_patterns: [_build, "**.ipynb_checkpoints"]
+
+execute:
+  execute_notebooks: "off"   # the committed notebooks are already executed
+
+html:
+  use_repository_button: false
+  use_issues_button: false
+  use_edit_page_button: false
+  use_download_button: false
+  use_multitoc_numbering: false
+  home_page_in_navbar: true
+  extra_footer: ""
+  comments:
+    hypothesis: false
+    utterances: false
+
+launch_buttons:
+  notebook_interface: classic
+  binderhub_url: ""
+  jupyterhub_url: ""
+  thebe: false
+  colab_url: ""
+
+parse:
+  myst_enable_extensions: [colon_fence, deflist, html_image]
+
+sphinx:
+  config:
+    html_show_sphinx: false
+    html_show_copyright: false
+    html_show_sourcelink: false
+    html_copy_source: false
+    html_static_path: [_static]
+    html_css_files: [otta.css]
+    html_favicon: _static/favicon.svg
+    html_context:
+      default_mode: light
+    html_last_updated_fmt: ""
+    # figures are numbered per chapter page by `otta site` (Sphinx would number them across the whole book)
+    numfig: false
+    nb_render_markdown_format: myst
+    nb_merge_streams: true
+    # no MathJax, require.js or thebe from a CDN. The pages carry no math; a page that did would load this local
+    # stub (Sphinx adds mathjax_path only to pages with equations) and show its TeX as written
+    mathjax_path: otta-no-math.js
+    nb_ipywidgets_js: {}
+    html_theme_options:
+      search_bar_text: "Search the book…"
+      use_download_button: false
+      use_fullscreen_button: true
+      show_prev_next: true
+      show_navbar_depth: 1
+      navigation_with_keys: false
+      footer_content_items: []
+      extra_footer: ""
+      icon_links: []
+      analytics: {}
+      launch_buttons: {}
+  local_extensions:
+    otta_book: _ext

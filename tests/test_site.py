@@ -1,0 +1,401 @@
+"""The book (`make site`) built from the committed executed notebooks and read in headless Chromium.
+
+One module-scoped build (Jupyter Book, about a minute here) and one Chromium driven over the DevTools protocol on a
+loopback HTTP server. Chromium runs with every host but 127.0.0.1 unresolvable, and every request it makes is
+logged: a page that asks for anything outside the site fails, and so does any http(s) address left in the built
+HTML, JS or CSS (XML namespace names and comments excepted), or an error on a page's console. Screenshots of the
+figures are checked for content (pixel spread), and of each page written beside the test's temporary folder
+(``OTTA_SITE_SCREENSHOTS=DIR`` keeps them in DIR).
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import functools
+import http.server
+import io
+import json
+import os
+import re
+import shutil
+import socketserver
+import subprocess
+import threading
+import time
+import urllib.parse
+import urllib.request
+from pathlib import Path
+
+import nbformat
+import numpy as np
+import pytest
+from PIL import Image
+
+from otta_lib.reports import CHAPTERS, REPO
+from otta_lib.site import BOOK_CHAPTERS, THESIS_TITLE, build_site, chapter_csvs, is_built, notebook_scale
+
+CHROMIUM = shutil.which("chromium")
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                  "--disable-extensions", "--disable-default-apps", "--mute-audio", "--hide-scrollbars",
+                  # nothing but loopback resolves: a request off the machine cannot leave it, and is logged below
+                  "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
+                  "--remote-debugging-port=0", "--window-size=1280,900"]
+WIDTH = 1280
+NOTEBOOKS = REPO / "notebooks"
+FIGURES = REPO / "figures"
+BUILT = [c for c in BOOK_CHAPTERS if is_built(c, NOTEBOOKS)]
+PLANNED = [c for c in BOOK_CHAPTERS if not is_built(c, NOTEBOOKS)]
+
+# http(s) names that are identifiers, never fetched: XML namespaces of inline SVG/MathML
+NAMESPACES = re.compile(r"https?://www\.w3\.org/(2000/svg|1999/xlink|1999/xhtml|1998/Math/MathML|XML/1998/namespace)")
+# the one address in a string of vendored JS: pydata-sphinx-theme's console hint for its version switcher, which
+# this book does not configure (the text of a message, never a request)
+ALLOWED = {"https://pydata-sphinx-theme.readthedocs.io/en/stable/user_guide/version-dropdown.html"}
+
+
+def _strip_comments(text: str, suffix: str) -> str:
+    """A JS or CSS file without its comments (licence headers name their project's site); strings stay."""
+    text = re.sub(r"/\*.*?\*/", " ", text, flags=re.S)
+    if suffix == ".js":
+        # a // comment starts a line or follows a space, a semicolon or a brace; "https://" follows a colon
+        text = re.sub(r"(^|[\s;{}])//[^\n]*", r"\1", text)
+    return text
+
+
+def external_urls(site: Path) -> dict[str, set[str]]:
+    """Every absolute http(s) (or protocol-relative) address in the site's HTML, JS and CSS, by file."""
+    found = {}
+    for path in site.rglob("*"):
+        if path.suffix not in (".html", ".js", ".css") or not path.is_file():
+            continue
+        text = path.read_text(encoding="utf-8", errors="replace")
+        if path.suffix in (".js", ".css"):
+            text = _strip_comments(text, path.suffix)
+        text = NAMESPACES.sub(" ", text)
+        urls = {u for u in re.findall(r"https?://[^\s\"'`<>)\\]+", text) if u not in ALLOWED}
+        # protocol-relative loads: src="//cdn..." or url(//cdn...)
+        urls |= set(re.findall(r"""(?:src|href)\s*=\s*["'](//[^"']+)""", text))
+        urls |= set(re.findall(r"""url\(\s*["']?(//[^"')]+)""", text))
+        if urls:
+            found[str(path.relative_to(site))] = urls
+    return found
+
+
+# ------------------------------------------------------------------------------------------- the DevTools driver
+class Browser:
+    """Headless Chromium over the DevTools protocol: every request, console message and exception is recorded."""
+
+    def __init__(self, profile: Path):
+        import websocket
+
+        self.proc = subprocess.Popen([CHROMIUM, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", "about:blank"],
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        port_file = profile / "DevToolsActivePort"
+        deadline = time.monotonic() + 60
+        while not (port_file.exists() and port_file.read_text().strip()):
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"chromium did not start: {self.proc.stderr.read()[-2000:]}")
+            time.sleep(0.1)
+        port = int(port_file.read_text().split()[0])
+        targets = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/json", timeout=10).read())
+        page = next(t for t in targets if t["type"] == "page")
+        self.ws = websocket.create_connection(page["webSocketDebuggerUrl"], timeout=30, suppress_origin=True)
+        self.next_id = 0
+        self.requests, self.errors, self.events = [], [], []
+        for domain in ("Page", "Network", "Runtime", "Log"):
+            self.call(f"{domain}.enable")
+        self.call("Emulation.setDeviceMetricsOverride", width=WIDTH, height=900, deviceScaleFactor=1, mobile=False)
+
+    def _handle(self, message: dict) -> None:
+        method, params = message.get("method"), message.get("params", {})
+        if method == "Network.requestWillBeSent":
+            self.requests.append(params["request"]["url"])
+        elif method == "Runtime.consoleAPICalled" and params.get("type") in ("error", "assert"):
+            self.errors.append("console: " + " ".join(str(a.get("value", a.get("description", "")))
+                                                      for a in params.get("args", [])))
+        elif method == "Runtime.exceptionThrown":
+            details = params["exceptionDetails"]
+            self.errors.append("exception: " + details.get("exception", {}).get("description", details["text"]))
+        elif method == "Log.entryAdded" and params["entry"]["level"] == "error":
+            self.errors.append(f"log: {params['entry']['text']} {params['entry'].get('url', '')}")
+        elif method == "Network.loadingFailed" and not params.get("canceled"):
+            self.errors.append(f"failed load: {params.get('errorText')}")
+        elif method:
+            self.events.append(method)
+
+    def call(self, method: str, **params):
+        self.next_id += 1
+        self.ws.send(json.dumps({"id": self.next_id, "method": method, "params": params}))
+        while True:
+            message = json.loads(self.ws.recv())
+            if message.get("id") == self.next_id:
+                if "error" in message:
+                    raise RuntimeError(f"{method}: {message['error']}")
+                return message.get("result", {})
+            self._handle(message)
+
+    def evaluate(self, expression: str):
+        result = self.call("Runtime.evaluate", expression=expression, returnByValue=True, awaitPromise=True)
+        if "exceptionDetails" in result:
+            raise RuntimeError(f"{expression[:80]}: {result['exceptionDetails']}")
+        return result["result"].get("value")
+
+    def open(self, url: str, settle: float = 0.4) -> None:
+        self.events.clear()
+        self.call("Page.navigate", url=url)
+        deadline = time.monotonic() + 30
+        while "Page.loadEventFired" not in self.events:
+            assert time.monotonic() < deadline, f"{url} did not load"
+            self.ws.settimeout(max(0.1, deadline - time.monotonic()))
+            self._handle(json.loads(self.ws.recv()))
+        self.ws.settimeout(30)
+        time.sleep(settle)
+        self.evaluate("1")  # drain what arrived meanwhile
+
+    def wait_for(self, expression: str, timeout: float = 15):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            value = self.evaluate(expression)
+            if value:
+                return value
+            time.sleep(0.2)
+        return self.evaluate(expression)
+
+    def screenshot(self, clip: dict | None = None, height: int | None = None) -> Image.Image:
+        """The viewport (``height`` px tall if given), or ``clip`` (page coordinates) of it, as an RGB image."""
+        if height:
+            self.call("Emulation.setDeviceMetricsOverride", width=WIDTH, height=height, deviceScaleFactor=1,
+                      mobile=False)
+        params = {"format": "png"}
+        if clip:
+            params["clip"] = {**clip, "scale": 1}
+        try:
+            data = self.call("Page.captureScreenshot", **params)["data"]
+        finally:
+            if height:
+                self.call("Emulation.setDeviceMetricsOverride", width=WIDTH, height=900, deviceScaleFactor=1,
+                          mobile=False)
+        return Image.open(io.BytesIO(base64.b64decode(data))).convert("RGB")
+
+    def figure_shot(self, index: int) -> tuple[Image.Image, str]:
+        """The ``index``-th figure scrolled into view and shot as the reader sees it; returns it and its src."""
+        box = self.evaluate(f"""(() => {{
+          const img = document.querySelectorAll('figure.otta-figure img')[{index}];
+          img.scrollIntoView({{block: 'start'}});
+          const r = img.getBoundingClientRect();
+          return {{x: r.left + scrollX, y: r.top + scrollY, width: r.width,
+                   height: Math.min(r.height, innerHeight - Math.max(r.top, 0)), src: img.getAttribute('src'),
+                   full: r.height}};
+        }})()""")
+        time.sleep(0.1)
+        clip = {k: box[k] for k in ("x", "y", "width", "height")}
+        return self.screenshot(clip=clip), box["src"], box["full"]
+
+    def close(self) -> None:
+        try:
+            self.ws.close()
+        finally:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+
+
+class _QuietHandler(http.server.SimpleHTTPRequestHandler):
+    def log_message(self, *args):
+        pass
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    """The book built from the committed notebooks, figures and run data, as `make site` builds it."""
+    tmp = tmp_path_factory.mktemp("book")
+    pages = build_site(tmp / "site", build_dir=tmp / "build")
+    return tmp / "site", pages
+
+
+@pytest.fixture(scope="module")
+def served(site):
+    root, _ = site
+    handler = functools.partial(_QuietHandler, directory=str(root))
+    server = socketserver.ThreadingTCPServer(("127.0.0.1", 0), handler)
+    server.daemon_threads = True
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    yield f"http://127.0.0.1:{server.server_address[1]}"
+    server.shutdown()
+    server.server_close()
+
+
+@pytest.fixture(scope="module")
+def browser(tmp_path_factory):
+    assert CHROMIUM, "the site test needs Debian's chromium: `make test` installs it (apt-get install chromium)"
+    chrome = Browser(tmp_path_factory.mktemp("chromium-profile"))
+    yield chrome
+    chrome.close()
+
+
+@pytest.fixture(scope="module")
+def shots(tmp_path_factory):
+    keep = os.environ.get("OTTA_SITE_SCREENSHOTS")
+    out = Path(keep) if keep else tmp_path_factory.mktemp("screenshots")
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def _visit(browser: Browser, base: str, page: str) -> dict:
+    """Open a page; returns what the reader would see, and fails on requests off the site or console errors."""
+    browser.requests.clear()
+    browser.errors.clear()
+    browser.open(f"{base}/{page}")
+    off_site = [u for u in browser.requests if not u.startswith((base + "/", "data:", "blob:", "about:"))]
+    assert not off_site, f"{page} requested outside the site: {off_site}"
+    assert not browser.errors, f"{page}: {browser.errors}"
+    return browser.evaluate("""(() => {
+      const vis = el => el.checkVisibility ? el.checkVisibility()
+                                           : !!(el.offsetWidth || el.offsetHeight || el.getClientRects().length);
+      const rect = el => { const r = el.getBoundingClientRect();
+        return {x: r.left + scrollX, y: r.top + scrollY, width: r.width, height: r.height}; };
+      return {
+        title: document.title,
+        h1: (document.querySelector('article h1, main h1') || {}).textContent || '',
+        sidebar: [...document.querySelectorAll('.bd-sidebar-primary nav a')].map(a => a.textContent.trim()),
+        prev: (document.querySelector('.prev-next-area a.left-prev') || {}).href || null,
+        next: (document.querySelector('.prev-next-area a.right-next') || {}).href || null,
+        search: !!document.querySelector('form.bd-search, .search-button, button.search-button__button'),
+        cards: [...document.querySelectorAll('.otta-card')].map(c => ({text: c.textContent.replace(/\\s+/g, ' '),
+                 link: (c.querySelector('a') || {}).href || null, planned: c.classList.contains('otta-card-planned')})),
+        ledgerRows: [...document.querySelectorAll('#claims-ledger tbody tr')].map(
+                 tr => [...tr.querySelectorAll('td')].map(td => td.innerText.trim())),
+        figures: [...document.querySelectorAll('figure.otta-figure')].map(f => {
+                 const img = f.querySelector('img');
+                 return {alt: img.alt, caption: (f.querySelector('figcaption') || {}).textContent || '',
+                         loaded: img.complete && img.naturalWidth > 0, rect: rect(img)}; }),
+        images: [...document.querySelectorAll('article img')].map(i => i.complete && i.naturalWidth > 0),
+        codeShown: [...document.querySelectorAll('.cell .cell_input')].filter(vis).length,
+        codeCells: document.querySelectorAll('.cell.tag_hide-input').length,
+        toggles: document.querySelectorAll('.cell.tag_hide-input details:not([open])').length,
+        downloads: [...document.querySelectorAll('a.download')].map(a => a.getAttribute('href')),
+        provenance: (document.querySelector('.otta-provenance') || {}).innerText || '',
+        overflow: document.documentElement.scrollWidth - document.documentElement.clientWidth,
+        tables: [...document.querySelectorAll('.cell_output table')].map(t => {
+                 const box = t.closest('.output, .otta-table-scroll, .cell_output');
+                 return {wide: t.scrollWidth > box.clientWidth + 1, scrolls: getComputedStyle(box).overflowX}; }),
+      };
+    })()""")
+
+
+def _nonblank(image: Image.Image) -> tuple[float, float]:
+    """(grey-level standard deviation, fraction of pixels that are not near-white) of a screenshot."""
+    grey = np.asarray(image.convert("L"), dtype=float)
+    return float(grey.std()), float((grey < 235).mean())
+
+
+def test_built_pages_name_nothing_outside_the_site(site):
+    root, pages = site
+    assert sorted(p.name for p in pages) == sorted(f"{c.page}.html" for c in BUILT)
+    assert not external_urls(root), external_urls(root)
+    # no notebook sources or doctrees shipped beside the pages
+    assert not list(root.rglob("*.ipynb")) and not (root / ".doctrees").exists()
+
+
+def test_every_csv_of_the_book_belongs_to_exactly_one_chapter():
+    scales = {notebook_scale(nbformat.read(NOTEBOOKS / CHAPTERS[c.key].notebook, as_version=4))
+              for c in BUILT}
+    owners = {}
+    for chapter in BUILT:
+        nb = nbformat.read(NOTEBOOKS / CHAPTERS[chapter.key].notebook, as_version=4)
+        for path in chapter_csvs(chapter, notebook_scale(nb), FIGURES):
+            owners.setdefault(path.name, []).append(chapter.number)
+    other_scales = {"smoke", "small", "paper"} - scales
+    book_csvs = {p.name for p in FIGURES.glob("*.csv") if not set(p.stem.split("_")) & other_scales}
+    assert set(owners) == book_csvs, sorted(book_csvs - set(owners))
+    assert all(len(v) == 1 for v in owners.values()), {k: v for k, v in owners.items() if len(v) > 1}
+
+
+def test_landing_page_has_a_card_per_chapter_and_the_gathered_ledger(site, served, browser, shots):
+    seen = _visit(browser, served, "index.html")
+    browser.screenshot(height=1800).save(shots / "landing.png")
+    assert THESIS_TITLE in seen["h1"] and THESIS_TITLE[:30] in seen["title"]
+    assert len(seen["cards"]) == len(BOOK_CHAPTERS)
+    for chapter, card in zip(BOOK_CHAPTERS, seen["cards"]):
+        assert f"Chapter {chapter.number}" in card["text"]
+        if chapter in PLANNED:
+            assert card["planned"] and "planned" in card["text"] and card["link"] is None
+        else:
+            assert not card["planned"] and card["link"].endswith(f"/{chapter.page}.html")
+    rows = seen["ledgerRows"]
+    for chapter in BOOK_CHAPTERS:
+        mine = [r for r in rows if r[0].startswith(f"{chapter.number} ")]
+        if chapter in PLANNED:
+            assert len(mine) == 1 and mine[0][2] == "planned"
+            continue
+        nb = nbformat.read(NOTEBOOKS / CHAPTERS[chapter.key].notebook, as_version=4)
+        ledger = FIGURES / f"{CHAPTERS[chapter.key].experiment}_{notebook_scale(nb)}_claims_ledger.csv"
+        with ledger.open(newline="", encoding="utf-8") as f:
+            claims = list(csv.DictReader(f))
+        assert [(r[1].split("\n")[0], r[2], r[4]) for r in mine] == [
+            (c["claim"], c["verdict"], c["ours"]) for c in claims], chapter.key
+    assert seen["search"] and seen["overflow"] <= 0
+
+
+@pytest.mark.parametrize("chapter", BUILT, ids=lambda c: c.key)
+def test_chapter_page_reads_as_a_book_chapter(site, served, browser, shots, chapter):
+    root, _ = site
+    seen = _visit(browser, served, f"{chapter.page}.html")
+    assert seen["title"].startswith(f"Chapter {chapter.number}") and "Notebook" not in seen["title"]
+    assert seen["h1"].startswith(f"Chapter {chapter.number}")
+    assert len(seen["sidebar"]) >= len(BOOK_CHAPTERS) and seen["search"]
+    index = BOOK_CHAPTERS.index(chapter)
+    assert seen["prev"] and seen["prev"].endswith(f"/{BOOK_CHAPTERS[index - 1].page}.html" if index else "/index.html")
+    if index + 1 < len(BOOK_CHAPTERS):
+        assert seen["next"] and seen["next"].endswith(f"/{BOOK_CHAPTERS[index + 1].page}.html")
+    # code collapsed: every code cell hidden behind its toggle, none shown
+    assert seen["codeCells"] > 3 and seen["toggles"] >= seen["codeCells"] and seen["codeShown"] == 0
+    # numbered, captioned figures with alt text, each one loaded and showing something
+    figures = seen["figures"]
+    assert figures and all(f["loaded"] for f in figures) and all(seen["images"])
+    for number, figure in enumerate(figures, 1):
+        assert figure["caption"].strip().startswith(f"Figure {number}.") and len(figure["alt"]) > 3, figure
+        rect = figure["rect"]
+        assert rect["width"] > 200 and rect["height"] > 50, figure
+        shot, src, full_height = browser.figure_shot(number - 1)
+        spread, ink = _nonblank(shot)
+        assert spread > 12 and ink > 0.02, f"{chapter.key} figure {number} looks blank ({spread:.1f}, {ink:.3f})"
+        # and what is on the screen there is that figure: the source PNG scaled to its box, compared by pixel
+        source = Image.open(root / urllib.parse.unquote(src)).convert("L")
+        source = source.resize((shot.width, round(full_height)), Image.BILINEAR).crop((0, 0, shot.width, shot.height))
+        error = np.abs(np.asarray(shot.convert("L"), float) - np.asarray(source, float)).mean()
+        assert error < 25, f"{chapter.key} figure {number}: the screen differs from {src} ({error:.1f} grey levels)"
+    # wide tables scroll inside the page; the page itself never scrolls sideways at 1280 px
+    assert seen["overflow"] <= 0
+    assert all(t["scrolls"] in ("auto", "scroll") for t in seen["tables"] if t["wide"])
+    # a download link for every CSV of the chapter, each served
+    nb = nbformat.read(NOTEBOOKS / CHAPTERS[chapter.key].notebook, as_version=4)
+    expected = {p.name: p for p in chapter_csvs(chapter, notebook_scale(nb), FIGURES)}
+    csv_links = {urllib.parse.unquote(h.rsplit("/", 1)[-1]): h for h in seen["downloads"] if h.endswith(".csv")}
+    assert set(csv_links) == set(expected)
+    for name, href in csv_links.items():
+        assert urllib.request.urlopen(f"{served}/{href}", timeout=10).read() == expected[name].read_bytes(), name
+    # the provenance footer: scale, number of runs, commit and date of the data, read from the manifests
+    text = " ".join(seen["provenance"].split())
+    assert f"Scale {notebook_scale(nb)}" in text and re.search(r"Runs \d+ finished runs", text), text
+    assert re.search(r"Commit [0-9a-f]{10}", text) and re.search(r"Date of the data \d{4}-\d{2}-\d{2}", text), text
+    browser.evaluate("scrollTo(0, 0)")
+    browser.screenshot(height=1800).save(shots / f"chapter_{chapter.number}.png")
+
+
+@pytest.mark.parametrize("chapter", PLANNED, ids=lambda c: c.key)
+def test_planned_chapter_page_says_planned(served, browser, chapter):
+    seen = _visit(browser, served, f"{chapter.page}.html")
+    assert seen["title"].startswith(f"Chapter {chapter.number}") and "planned" in seen["h1"]
+
+
+def test_search_finds_the_chapters_offline(served, browser):
+    _visit(browser, served, "search.html?q=novelty")
+    hits = browser.wait_for("[...document.querySelectorAll('#search-results li a')].map(a => a.getAttribute('href'))")
+    assert not browser.errors, browser.errors
+    assert any(h.startswith(BUILT[0].page) for h in hits or []), hits
