@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 SCALE ?= small
 WORKERS ?= 2
 
-.PHONY: setup test bench lock clean reproduce site
+.PHONY: setup test bench bench-peers lock clean reproduce site
 
 setup: $(STAMP)
 
@@ -44,6 +44,13 @@ bench: $(STAMP)
 	$(VENV)/bin/otta bench worldcloner
 	$(VENV)/bin/otta bench exploration
 	$(VENV)/bin/otta bench imports
+
+# DreamerV3 gradient steps/s against sheeprl 0.8.4 (XS, batch 16x64, 2 threads) on its dummy env and dm_control
+# cartpole swing-up. sheeprl lives in a throw-away venv (.peers-venv, built on first use: the CPU torch, then
+# sheeprl), never in the lock. Defaults: 3 warm-up + 10 timed updates, 2 repeats per side and env, about an hour
+# on a busy 2-core machine (the committed table used --warmup 2 --timed 6 --repeats 1: 25 minutes at load ~9).
+bench-peers: $(STAMP)
+	$(PY) -m otta_lib.bench.dreamer_peers --out data/bench/dreamer_peers.json
 
 # Regenerate environment.lock from requirements.in (needs PyPI; pip-tools in a throwaway venv).
 lock:
