@@ -936,13 +936,18 @@ def run_summary(
     source_level: str = "plateau",
     old_solution: str = "undefined",
     shortcut_margin: float = 0.01,
+    no_adapt: str | None = None,
 ) -> dict:
     """Every metric of one run as a dict (one row of a per-run table for :mod:`otta_lib.stats`).
 
     ``injection_step`` / ``start_step`` go to the metrics that take them: pass the run's injection point and 0
     for runs on vector envs, where the table alone can only bound them (see :func:`injection_step`).
     ``weighting`` / ``source_level`` go to :func:`transfer_auc` (and ``source_level`` to :func:`resilience`),
-    ``old_solution`` to the efficiencies, ``shortcut_margin`` to :func:`shortcut_discovery`.
+    ``old_solution`` to the efficiencies, ``shortcut_margin`` to :func:`shortcut_discovery`. ``no_adapt``
+    (:func:`no_adaptation_performance`; by default the kind of ``episodes``) is how the old solution is read, for
+    the efficiencies' rule, ``no_adaptation_performance`` and shortcut discovery alike: an agent that updates
+    within its first post-novelty training episodes (A2C, Dreamer) has no such episodes to read, so compare agents
+    with ``no_adapt="eval"``, the evaluation the runner plays at the injection before any post-novelty update.
 
     Identifying columns (``run_id, experiment, env_id, novelty, agent, seed, scale``) present in the table are
     copied; ``converged_source`` / ``converged_target`` are :func:`converged` on ``pre`` / ``phase``, ``None``
@@ -971,7 +976,7 @@ def run_summary(
     table.attrs[_PREPARED] = True  # never leaves this function
     curve = dict(episodes=episodes, eval_mode=eval_mode)
     eff = dict(phase=phase, threshold=threshold, window=window, last_n=last_n, injection_step=injection_step,
-               **curve)
+               no_adapt=no_adapt, **curve)
     out["resilience"] = resilience(table, phase=phase, window=window, injection_step=injection_step,
                                    source_level=source_level, last_n=last_n, **curve)
     out["one_shot_performance"] = one_shot_performance(table, phase=phase, **curve)
@@ -994,7 +999,7 @@ def run_summary(
             if "needs at least" not in str(err):
                 raise
             out[name] = None
-    q = no_adaptation_performance(table, phase=phase, no_adapt=_resolve_no_adapt(None, episodes),
+    q = no_adaptation_performance(table, phase=phase, no_adapt=_resolve_no_adapt(no_adapt, episodes),
                                   eval_mode=eval_mode, injection_step=injection_step, max_episodes=10,
                                   min_episodes=10)
     out["no_adaptation_performance"] = q
@@ -1003,7 +1008,7 @@ def run_summary(
                                            else bool(q >= threshold * a))
     out["old_solution_converged"] = None if math.isnan(q) else bool(q >= converge_threshold * reference)
     found = shortcut_discovery(table, phase=phase, last_n=last_n, window=window, margin=shortcut_margin,
-                               injection_step=injection_step, **curve)
+                               injection_step=injection_step, no_adapt=no_adapt, **curve)
     del found["old_path_return"]  # the same number as no_adaptation_performance (same episodes and rule)
     del found["target_asymptote"]  # asymptotic_performance
     out.update(found)

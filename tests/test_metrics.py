@@ -502,6 +502,25 @@ def test_run_summary_reports_shortcut_and_old_solution():
     assert s["adaptive_efficiency"] == 150
 
 
+def test_run_summary_reads_the_old_solution_from_the_injection_evaluation_for_agents_that_update_at_once():
+    # An agent that updates every episode (A2C, Dreamer) leaves no frozen post-novelty training episode: the old
+    # path's return, the efficiencies' rule and shortcut discovery are then undefined, unless they are read
+    # from the evaluation the runner plays at the injection, before any post-novelty update.
+    t = make_table([OLD] * 20, [OLD] * 10 + [NEW] * 20, update_every=1,
+                   evals=[(19, "post", "stochastic", [OLD, OLD])])
+    default = M.run_summary(t, eval_mode="stochastic")
+    assert math.isnan(default["no_adaptation_performance"]) and default["shortcut_discovered"] is None
+    # and the efficiency is "defined": the time the trailing window takes to fill, not an adaptation
+    assert default["old_solution_meets_threshold"] is None and default["adaptive_efficiency"] == 100
+    s = M.run_summary(t, eval_mode="stochastic", no_adapt="eval")
+    assert s["no_adaptation_performance"] == pytest.approx(OLD)
+    assert s["shortcut_discovered"] is True and s["steps_to_shortcut"] == 150
+    assert s["old_solution_meets_threshold"] is True
+    assert math.isnan(s["adaptive_efficiency"]) and math.isnan(s["update_efficiency"])
+    with pytest.raises(ValueError, match="no_adapt"):
+        M.run_summary(t, no_adapt="first")
+
+
 @pytest.mark.parametrize(
     "f, kwargs, name",
     [(M.transfer_auc, dict(weighting="step"), "weighting"),

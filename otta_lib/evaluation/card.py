@@ -6,7 +6,8 @@ scale (``data/runs/STUDY/SCALE``) whose settings equal the agent's runs' (grid, 
 schedule, episode limit; :func:`~otta_lib.evaluation.suite.setting`); a stored run made with other settings is
 left out and counted.
 
-The metrics are :func:`otta_lib.metrics.run_summary` per run, as Chapter 6's notebook computes them: training
+The metrics are :func:`otta_lib.metrics.run_summary` per run, as Chapter 6's notebook computes them except that
+the old solution's return comes from the evaluation at the injection for every agent (``no_adapt="eval"``): training
 episodes, the exact injection step, the last ``LAST_N`` episodes of a phase for asymptotes (``LAST_N``: 100, or
 the fewest a phase of any run of the task has), and "converged" meaning 90% of the best source plateau of the
 task's *reference* runs, so that the bar does not move with the agent being graded (where no reference run
@@ -201,8 +202,12 @@ def per_run(card: Card) -> pd.DataFrame:
         reference = max((v for v in levels if np.isfinite(v)), default=1000.0 if t.template.is_control else 1.0)
         for is_agent, tables in ((True, t.agent), (False, t.references)):
             for rid, table in tables.items():
+                # The old solution is read from the evaluation at the injection, for every agent alike: an agent
+                # that updates within its first post-novelty episodes (A2C, Dreamer) has no frozen training
+                # episodes there, and shortcut discovery and the efficiencies' rule would be undefined for it.
                 row = metrics.run_summary(table, last_n=n, reference=reference, converge_threshold=0.9,
-                                          eval_mode="stochastic", injection_step=t.template.pre_steps, start_step=0, weighting=WEIGHTING)
+                                          eval_mode="stochastic", injection_step=t.template.pre_steps, start_step=0,
+                                          weighting=WEIGHTING, no_adapt="eval")
                 agent = row["agent"]
                 rows.append({**row, "category": t.task.category, "study": t.task.study, "last_n": n,
                              "is_agent": is_agent, "algorithm": card.name if is_agent else names.get(agent, agent)})
