@@ -311,7 +311,9 @@ def test_every_csv_of_the_book_belongs_to_exactly_one_chapter():
         for path in chapter_csvs(chapter, notebook_scale(nb), FIGURES):
             owners.setdefault(path.name, []).append(chapter.number)
     other_scales = {"smoke", "small", "paper"} - scales
-    book_csvs = {p.name for p in FIGURES.glob("*.csv") if not set(p.stem.split("_")) & other_scales}
+    # an outside agent's report card (otta evaluate) writes its own tables: they are no chapter's
+    book_csvs = {p.name for p in FIGURES.glob("*.csv")
+                 if not set(p.stem.split("_")) & other_scales and not p.name.startswith("report_card_")}
     assert set(owners) == book_csvs, sorted(book_csvs - set(owners))
     assert all(len(v) == 1 for v in owners.values()), {k: v for k, v in owners.items() if len(v) > 1}
 
