@@ -39,46 +39,33 @@ SHEEPRL_XS_UPDATES_PER_S = 0.68
 TARGET_RATIO = 2.0
 
 
-class PixelDummy(gym.Env):
-    """Discrete(4) actions, 64×64×3 uint8 frames from a seeded generator, episodes of 128 steps, reward ±1."""
+class RandomDummy(gym.Env):
+    """Discrete(4) actions and random observations from a seeded generator -- 64×64×3 uint8 frames
+    (``pixels``) or a 16-d float vector (``vector``) -- in episodes of 128 steps; reward 1 when the action
+    equals the step count mod 4, else 0."""
 
-    def __init__(self):
-        self.observation_space = gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
+    def __init__(self, kind: str):
+        self.kind = kind
+        self.observation_space = (gym.spaces.Box(0, 255, (64, 64, 3), np.uint8) if kind == "pixels"
+                                  else gym.spaces.Box(-np.inf, np.inf, (16,), np.float32))
         self.action_space = gym.spaces.Discrete(4)
         self._rng = np.random.default_rng(0)
+
+    def _obs(self):
+        if self.kind == "pixels":
+            return self._rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
+        return self._rng.standard_normal(16).astype(np.float32)
 
     def reset(self, seed=None, options=None):
         super().reset(seed=seed)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         self.t = 0
-        return self._rng.integers(0, 256, (64, 64, 3), dtype=np.uint8), {}
+        return self._obs(), {}
 
     def step(self, action):
         self.t += 1
-        obs = self._rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
-        return obs, float(action == self.t % 4), False, self.t >= 128, {}
-
-
-class VectorDummy(gym.Env):
-    """Discrete(4) actions, a 16-d float observation from a seeded generator, episodes of 128 steps, reward ±1."""
-
-    def __init__(self):
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (16,), np.float32)
-        self.action_space = gym.spaces.Discrete(4)
-        self._rng = np.random.default_rng(0)
-
-    def reset(self, seed=None, options=None):
-        super().reset(seed=seed)
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
-        self.t = 0
-        return self._rng.standard_normal(16).astype(np.float32), {}
-
-    def step(self, action):
-        self.t += 1
-        obs = self._rng.standard_normal(16).astype(np.float32)
-        return obs, float(action == self.t % 4), False, self.t >= 128, {}
+        return self._obs(), float(action == self.t % 4), False, self.t >= 128, {}
 
 
 class _NullRecorder:
@@ -89,10 +76,8 @@ class _NullRecorder:
 def _venv(task: str, n_envs: int):
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    if task == "pixels_dummy":
-        return DummyVecEnv([PixelDummy] * n_envs)
-    if task == "vector_dummy":
-        return DummyVecEnv([VectorDummy] * n_envs)
+    if task in ("pixels_dummy", "vector_dummy"):
+        return DummyVecEnv([lambda: RandomDummy(task.split("_")[0])] * n_envs)
     if task == "novgrid_vector":
         from otta_lib.agents.ppo import flat_image_wrappers
         from otta_lib.novgrid import make_novgrid_sb3_vec_env
