@@ -9,6 +9,8 @@ folder (``build/book/``) from ``book/`` (configuration, CSS, JS) and writes into
   are numbered captioned figures with alt text, followed by a download link for every CSV of the chapter in
   ``figures/`` and a provenance footer read from the run manifests (commit, scale, number of runs, date);
 - one short page per planned chapter;
+- one page per executed report card (``notebooks/report_card*.ipynb``, written by ``otta evaluate``), after the
+  chapters, with its CSVs and the provenance of the agent's runs;
 
 then runs ``jupyter-book build`` and moves the HTML into ``site/``. Jupyter Book 2 fetches its theme from the web at
 build time; 1.x does not. MathJax, require.js and thebe are switched off in ``book/_config.yml`` and the theme's
@@ -131,10 +133,15 @@ def provenance(chapter: BookChapter, scale: str, runs_root: Path) -> dict:
     ``git_commit``; the date is the newest manifest's own date where it records one, else the date of the last
     git commit that touched the run folder, else the newest manifest file's modification time.
     """
+    experiment = CHAPTERS[chapter.key].experiment
+    return folder_provenance(runs_root / experiment / scale, experiment, scale)
+
+
+def folder_provenance(run_dir: Path, experiment: str, scale: str) -> dict:
+    """:func:`provenance` of the runs of ``experiment`` at ``scale`` in one folder (a chapter's, or an agent's
+    OTTA-suite runs in ``data/evaluate/AGENT/SCALE``)."""
     from otta_lib.experiments.storage import read_manifest, scan
 
-    experiment = CHAPTERS[chapter.key].experiment
-    run_dir = runs_root / experiment / scale
     info = {"experiment": experiment, "scale": scale, "folder": run_dir, "runs": 0, "bad_files": 0,
             "commits": Counter(), "date": None, "date_source": None}
     if not run_dir.is_dir():
@@ -233,12 +240,14 @@ def _provenance_html(info: dict) -> str:
             "</dl>\n</div>")
 
 
-def chapter_page(chapter: BookChapter, notebook_path: Path, figures_dir: Path, runs_root: Path, out_dir: Path
-                 ) -> tuple[Path, dict]:
-    """Write the book's copy of a chapter notebook into ``out_dir``; returns its path and a summary for the cards."""
+def _book_notebook(notebook_path: Path, page: str, figure_key: str, label, figures_dir: Path, out_dir: Path,
+                   execute_with: str):
+    """The book's copy of an executed notebook: code collapsed, papermill's parameter copy dropped, every PNG
+    output a numbered captioned figure (``label(stem)`` names a figure that has no PNG title of its own) with its
+    PNG and PDF under ``out_dir/figures``. Returns ``(notebook, scale, number of figures)``."""
     notebook = nbformat.read(notebook_path, as_version=4)
     if not any(cell.get("outputs") for cell in notebook.cells if cell.cell_type == "code"):
-        raise ValueError(f"{notebook_path} has no outputs: execute it first (otta report {chapter.key})")
+        raise ValueError(f"{notebook_path} has no outputs: execute it first ({execute_with})")
     scale = notebook_scale(notebook)
     known = {hashlib.sha256(p.read_bytes()).hexdigest(): p.stem for p in figures_dir.glob("*.png")}
     (out_dir / "figures").mkdir(parents=True, exist_ok=True)
@@ -258,9 +267,9 @@ def chapter_page(chapter: BookChapter, notebook_path: Path, figures_dir: Path, r
                     number += 1
                     png = base64.b64decode(data["image/png"])
                     stem = known.get(hashlib.sha256(png).hexdigest())
-                    name = stem or f"{chapter.page}_figure_{number}"
+                    name = stem or f"{page}_figure_{number}"
                     (out_dir / "figures" / f"{name}.png").write_bytes(png)
-                    title = png_title(png) or (figure_label(stem, chapter, scale) if stem else f"Figure {number}")
+                    title = png_title(png) or (label(stem, scale) if stem else f"Figure {number}")
                     pdf = figures_dir / f"{stem}.pdf" if stem else None
                     links = []
                     if pdf is not None and pdf.exists():
@@ -269,31 +278,79 @@ def chapter_page(chapter: BookChapter, notebook_path: Path, figures_dir: Path, r
                     links.append(f"{{download}}`PNG <figures/{name}.png>`")
                     alt = title.replace("\n", " ").replace('"', "'")
                     outputs.append(_md_output(
-                        f":::{{figure}} figures/{name}.png\n:alt: {alt}\n:name: fig-{chapter.key}-{number}\n"
+                        f":::{{figure}} figures/{name}.png\n:alt: {alt}\n:name: fig-{figure_key}-{number}\n"
                         f":figclass: otta-figure\n\n**Figure {number}.** {title} ({', '.join(links)})\n:::\n"))
                 else:
                     outputs.append(output)
             cell.outputs = outputs
         cells.append(cell)
     notebook.cells = cells
-    csvs = chapter_csvs(chapter, scale, figures_dir)
-    for path in csvs:
-        shutil.copy2(path, out_dir / "figures" / path.name)
-    info = provenance(chapter, scale, runs_root)
-    downloads = (_download_list(csvs, "figures") if csvs
-                 else "No CSV of this chapter in `figures/` yet.")
-    notebook.cells.append(nbformat.v4.new_markdown_cell(
-        "## Data of this chapter\n\nEvery table of this chapter as CSV (written by the notebook into `figures/`):\n\n"
-        f"{downloads}\n", metadata={"tags": ["otta-downloads"]}))
-    notebook.cells.append(nbformat.v4.new_markdown_cell(_provenance_html(info)))
     # the kernel is never started; a plain name keeps Sphinx from looking one up
     notebook.metadata.pop("papermill", None)
-    page = out_dir / f"{chapter.page}.ipynb"
+    return notebook, scale, number
+
+
+def _write_with_footer(notebook, csvs: list[Path], info: dict, page: Path) -> None:
+    """Append the CSV downloads and the provenance footer, copy the CSVs beside the page and write it."""
+    for path in csvs:
+        shutil.copy2(path, page.parent / "figures" / path.name)
+    downloads = _download_list(csvs, "figures") if csvs else "No CSV of this page in `figures/` yet."
+    notebook.cells.append(nbformat.v4.new_markdown_cell(
+        "## Data of this page\n\nEvery table on this page as CSV (written by the notebook into `figures/`):\n\n"
+        f"{downloads}\n", metadata={"tags": ["otta-downloads"]}))
+    notebook.cells.append(nbformat.v4.new_markdown_cell(_provenance_html(info)))
     nbformat.write(notebook, page)
-    heading = next((c.source.splitlines()[0].lstrip("# ").strip() for c in notebook.cells
-                    if c.cell_type == "markdown" and c.source.startswith("# ")), chapter.title)
+
+
+def _heading(notebook, default: str) -> str:
+    return next((c.source.splitlines()[0].lstrip("# ").strip() for c in notebook.cells
+                 if c.cell_type == "markdown" and c.source.startswith("# ")), default)
+
+
+def chapter_page(chapter: BookChapter, notebook_path: Path, figures_dir: Path, runs_root: Path, out_dir: Path
+                 ) -> tuple[Path, dict]:
+    """Write the book's copy of a chapter notebook into ``out_dir``; returns its path and a summary for the cards."""
+    notebook, scale, number = _book_notebook(notebook_path, chapter.page, chapter.key,
+                                             lambda stem, scale: figure_label(stem, chapter, scale),
+                                             figures_dir, out_dir, f"otta report {chapter.key}")
+    csvs = chapter_csvs(chapter, scale, figures_dir)
+    info = provenance(chapter, scale, runs_root)
+    page = out_dir / f"{chapter.page}.ipynb"
+    _write_with_footer(notebook, csvs, info, page)
     return page, {"scale": scale, "ledger": read_ledger(chapter, scale, figures_dir), "provenance": info,
-                  "figures": number, "csvs": csvs, "heading": heading}
+                  "figures": number, "csvs": csvs, "heading": _heading(notebook, chapter.title)}
+
+
+def card_notebooks(notebooks_dir: Path) -> list[Path]:
+    """The executed report-card notebooks (``otta evaluate``'s ``report_card*.ipynb``) in ``notebooks_dir``."""
+    return sorted(notebooks_dir.glob("report_card*.ipynb"))
+
+
+def card_page(notebook_path: Path, figures_dir: Path, out_dir: Path) -> tuple[Path, dict]:
+    """Write the book's copy of a report card (an agent through the OTTA suite) into ``out_dir``.
+
+    Its runs are the card's ``data_dir`` parameter (resolved against the notebook's folder, as papermill ran it);
+    its CSVs are ``figures/report_card_AGENT_SCALE_*.csv``, AGENT being that folder's parent's name.
+    """
+    raw = nbformat.read(notebook_path, as_version=4)
+    parameters = raw.metadata.get("papermill", {}).get("parameters", {})
+    if "data_dir" not in parameters:
+        raise ValueError(f"{notebook_path}: a report card executed by papermill records its data_dir parameter; "
+                         "this one does not (run otta evaluate or otta report-card)")
+    data_dir = (notebook_path.parent / parameters["data_dir"]).resolve()
+    agent = data_dir.parent.name
+    page_name = notebook_path.stem
+    notebook, scale, number = _book_notebook(notebook_path, page_name, page_name.replace("_", "-"),
+                                             lambda stem, scale: stem.replace("_", " "), figures_dir, out_dir,
+                                             "otta evaluate AGENT --suite SCALE")
+    csvs = sorted(figures_dir.glob(f"report_card_{agent}_{scale}_*.csv"))
+    info = folder_provenance(data_dir, "evaluate", scale) if data_dir.is_dir() else {
+        "experiment": "evaluate", "scale": scale, "folder": data_dir, "runs": 0, "bad_files": 0,
+        "commits": Counter(), "date": None, "date_source": None}
+    page = out_dir / f"{page_name}.ipynb"
+    _write_with_footer(notebook, csvs, info, page)
+    return page, {"agent": agent, "scale": scale, "provenance": info, "figures": number, "csvs": csvs,
+                  "heading": _heading(notebook, f"Report card: {agent}")}
 
 
 def planned_page(chapter: BookChapter, out_dir: Path) -> Path:
@@ -345,7 +402,23 @@ def _ledger_table(rows: list[tuple[BookChapter, dict | None]]) -> str:
             f"<thead><tr>{head}</tr></thead>\n<tbody>\n" + "\n".join(body) + "\n</tbody></table></div>")
 
 
-def landing_page(rows: list[tuple[BookChapter, dict | None]], out_dir: Path) -> Path:
+def _cards_section(cards: list[tuple[str, dict]]) -> str:
+    if not cards:
+        return ""
+    items = "\n".join(f"- [{_esc(s['heading'])}]({page}.md): `{_esc(s['agent'])}` at `{_esc(s['scale'])}`, "
+                       f"{s['provenance']['runs']} runs" for page, s in cards)
+    return f"""
+## Report cards
+
+An agent that is not the thesis's through the same OTTA suite (`otta evaluate AGENT --suite SCALE`; the protocol is
+`docs/agent_protocol.md`), measured beside the thesis's agents with the chapters' metrics and verdict rule:
+
+{items}
+"""
+
+
+def landing_page(rows: list[tuple[BookChapter, dict | None]], out_dir: Path,
+                 report_cards: list[tuple[str, dict]] = ()) -> Path:
     cards = "\n".join(_card(c, s) for c, s in rows)
     built = [s for _, s in rows if s is not None]
     counts = Counter(r.get("verdict", "") for s in built for r in (s["ledger"] or []))
@@ -376,12 +449,13 @@ Each chapter opens with its claims ledger: the thesis's claim and number, ours (
 confidence intervals. Gathered here from the chapters' `figures/*_claims_ledger.csv`; in all, {tally or "no claims yet"}.
 
 {_ledger_table(rows)}
-""", encoding="utf-8")
+{_cards_section(list(report_cards))}""", encoding="utf-8")
     return page
 
 
 def write_book_source(src: Path, notebooks_dir: Path, figures_dir: Path, runs_root: Path) -> list[str]:
-    """Fill ``src`` with the book's configuration, pages and table of contents; returns the built chapters' pages."""
+    """Fill ``src`` with the book's configuration, pages and table of contents; returns the built pages (the
+    chapters', then the report cards')."""
     if src.exists():
         shutil.rmtree(src)
     shutil.copytree(BOOK_SOURCE, src)
@@ -395,18 +469,25 @@ def write_book_source(src: Path, notebooks_dir: Path, figures_dir: Path, runs_ro
             planned_page(chapter, src)
             summary = None
         rows.append((chapter, summary))
-    landing_page(rows, src)
+    cards = [(path.stem, card_page(path, figures_dir, src)[1]) for path in card_notebooks(notebooks_dir)]
+    landing_page(rows, src, cards)
     # short titles in the sidebar and prev/next; the page's own heading stays its title
-    toc = {"format": "jb-book", "root": "index",
-           "chapters": [{"file": c.page, "title": f"Chapter {c.number} — {c.short}"
-                         + ("" if c.page in built else " (planned)")} for c in BOOK_CHAPTERS]}
+    parts = [{"caption": "Chapters",
+              "chapters": [{"file": c.page, "title": f"Chapter {c.number} — {c.short}"
+                            + ("" if c.page in built else " (planned)")} for c in BOOK_CHAPTERS]}]
+    if cards:
+        parts.append({"caption": "Report cards",
+                      "chapters": [{"file": page, "title": f"Report card — {s['agent']} ({s['scale']})"}
+                                   for page, s in cards]})
+    toc = {"format": "jb-book", "root": "index", "parts": parts}
     (src / "_toc.yml").write_text(json.dumps(toc, indent=2) + "\n", encoding="utf-8")  # JSON is YAML
-    return built
+    return built + [page for page, _ in cards]
 
 
 def build_site(site_dir=None, notebooks_dir=None, figures_dir=None, runs_root=None, build_dir=None,
                quiet=True) -> list[Path]:
-    """Build the book into ``site_dir`` (default ``site/``); returns the chapter pages (HTML) that were built.
+    """Build the book into ``site_dir`` (default ``site/``); returns the pages (HTML) that were built: the
+    chapters', then the report cards'.
 
     A chapter notebook that was never executed is an error (a page without results would look like one with them).
     The notebooks are not executed here. Sphinx warnings are errors only where they break a page: a failed build

@@ -33,7 +33,8 @@ import pytest
 from PIL import Image
 
 from otta_lib.reports import CHAPTERS, REPO
-from otta_lib.site import BOOK_CHAPTERS, THESIS_TITLE, build_site, chapter_csvs, is_built, notebook_scale
+from otta_lib.site import (BOOK_CHAPTERS, THESIS_TITLE, build_site, card_notebooks, chapter_csvs, is_built,
+                           notebook_scale)
 
 CHROMIUM = shutil.which("chromium")
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -47,6 +48,14 @@ NOTEBOOKS = REPO / "notebooks"
 FIGURES = REPO / "figures"
 BUILT = [c for c in BOOK_CHAPTERS if is_built(c, NOTEBOOKS)]
 PLANNED = [c for c in BOOK_CHAPTERS if not is_built(c, NOTEBOOKS)]
+CARDS = card_notebooks(NOTEBOOKS)
+
+
+def _card_csvs(card: Path) -> list[Path]:
+    """A report card's CSVs, from its own papermill parameters (the agent is its data folder's parent)."""
+    parameters = nbformat.read(card, as_version=4).metadata["papermill"]["parameters"]
+    agent = Path(parameters["data_dir"]).parent.name
+    return sorted(FIGURES.glob(f"report_card_{agent}_{parameters['scale']}_*.csv"))
 
 # http(s) names that are identifiers, never fetched: XML namespaces of inline SVG/MathML
 NAMESPACES = re.compile(r"https?://www\.w3\.org/(2000/svg|1999/xlink|1999/xhtml|1998/Math/MathML|XML/1998/namespace)")
@@ -296,13 +305,13 @@ def _nonblank(image: Image.Image) -> tuple[float, float]:
 
 def test_built_pages_name_nothing_outside_the_site(site):
     root, pages = site
-    assert sorted(p.name for p in pages) == sorted(f"{c.page}.html" for c in BUILT)
+    assert [p.name for p in pages] == [f"{c.page}.html" for c in BUILT] + [f"{c.stem}.html" for c in CARDS]
     assert not external_urls(root), external_urls(root)
     # no notebook sources or doctrees shipped beside the pages
     assert not list(root.rglob("*.ipynb")) and not (root / ".doctrees").exists()
 
 
-def test_every_csv_of_the_book_belongs_to_exactly_one_chapter():
+def test_every_csv_of_the_book_belongs_to_exactly_one_page():
     scales = {notebook_scale(nbformat.read(NOTEBOOKS / CHAPTERS[c.key].notebook, as_version=4))
               for c in BUILT}
     owners = {}
@@ -310,11 +319,13 @@ def test_every_csv_of_the_book_belongs_to_exactly_one_chapter():
         nb = nbformat.read(NOTEBOOKS / CHAPTERS[chapter.key].notebook, as_version=4)
         for path in chapter_csvs(chapter, notebook_scale(nb), FIGURES):
             owners.setdefault(path.name, []).append(chapter.number)
+    for card in CARDS:
+        for path in _card_csvs(card):
+            owners.setdefault(path.name, []).append(card.stem)
     other_scales = {"smoke", "small", "paper"} - scales
-    # an outside agent's report card (otta evaluate) writes its own tables: they are no chapter's
     book_csvs = {p.name for p in FIGURES.glob("*.csv")
-                 if not set(p.stem.split("_")) & other_scales and not p.name.startswith("report_card_")}
-    assert set(owners) == book_csvs, sorted(book_csvs - set(owners))
+                 if not set(p.stem.split("_")) & other_scales or p.name.startswith("report_card_")}
+    assert set(owners) == book_csvs, sorted(book_csvs ^ set(owners))
     assert all(len(v) == 1 for v in owners.values()), {k: v for k, v in owners.items() if len(v) > 1}
 
 
@@ -388,6 +399,31 @@ def test_chapter_page_reads_as_a_book_chapter(site, served, browser, shots, chap
     assert re.search(r"Commit [0-9a-f]{10}", text) and re.search(r"Date of the data \d{4}-\d{2}-\d{2}", text), text
     browser.evaluate("scrollTo(0, 0)")
     browser.screenshot(height=1800).save(shots / f"chapter_{chapter.number}.png")
+
+
+@pytest.mark.skipif(not CARDS, reason="no executed report card in notebooks/")
+def test_report_card_page_follows_the_chapters(site, served, browser, shots):
+    root, _ = site
+    card = CARDS[0]
+    seen = _visit(browser, served, f"{card.stem}.html")
+    assert seen["h1"].startswith("Report card") and "Notebook" not in seen["title"]
+    assert any(s.startswith("Report card") for s in seen["sidebar"]) and seen["search"]
+    assert seen["prev"] and seen["prev"].endswith(f"/{BOOK_CHAPTERS[-1].page}.html")
+    assert seen["codeCells"] > 3 and seen["codeShown"] == 0
+    figures = seen["figures"]
+    assert figures and all(f["loaded"] for f in figures)
+    assert all(f["caption"].strip().startswith(f"Figure {n}.") for n, f in enumerate(figures, 1))
+    assert seen["overflow"] <= 0
+    csv_links = {urllib.parse.unquote(h.rsplit("/", 1)[-1]) for h in seen["downloads"] if h.endswith(".csv")}
+    assert csv_links == {p.name for p in _card_csvs(card)} and csv_links
+    # the provenance of the agent's own runs (data/evaluate/AGENT/SCALE), as the card's summary counts them
+    text = " ".join(seen["provenance"].split())
+    runs = int(re.search(r"Runs (\d+) finished runs of evaluate", text).group(1))
+    parameters = nbformat.read(card, as_version=4).metadata["papermill"]["parameters"]
+    assert runs == len(list((NOTEBOOKS / parameters["data_dir"]).glob("*.parquet"))) > 0, text
+    browser.evaluate("scrollTo(0, 0)")
+    browser.screenshot(height=1800).save(shots / f"{card.stem}.png")
+    assert f'href="{card.stem}.html"' in (root / "index.html").read_text(encoding="utf-8")
 
 
 @pytest.mark.parametrize("chapter", PLANNED, ids=lambda c: c.key)
