@@ -304,3 +304,38 @@ def reproduce(scale: str = "small", *, executor: str = "serial", workers: int = 
             raise RuntimeError(f"{chapter.name}: {len(report.failed)} runs failed; see their manifests in {out}")
         execute_notebook(chapter.name, scale, reps=reps, progress=progress)
         print(f"{chapter.name}: executed notebooks/{chapter.notebook} at {scale} scale")
+
+
+# ------------------------------------------------------------------------------------------ tables as printed
+_SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+def unit_exponent(values, *, threshold: float = 1000.0) -> int:
+    """The power of ten a table column is printed in, as the thesis prints its step counts (×10⁵).
+
+    ``floor(log10)`` of the median finite, non-zero ``|value|`` when that median is at least ``threshold``;
+    otherwise 0: returns, probabilities and ratios are printed as they are. An empty column is 0.
+    """
+    import numpy as np
+
+    v = np.abs(np.asarray(values, dtype=float))
+    v = v[np.isfinite(v) & (v > 0)]
+    if not len(v) or np.median(v) < threshold:
+        return 0
+    return int(math.floor(math.log10(np.median(v))))
+
+
+def unit_label(exponent: int, unit: str = "") -> str:
+    """A column's unit: ``"×10⁵ env steps"`` (``unit`` after the factor), or ``unit`` alone for exponent 0."""
+    factor = f"×10{str(exponent).translate(_SUPERSCRIPT)}" if exponent else ""
+    return " ".join(part for part in (factor, unit) if part)
+
+
+def scaled_cell(row, exponent: int, *, digits: int = 3) -> str:
+    """:func:`otta_lib.stats.format_ci` of an aggregate ``row`` (``estimate, ci_low, ci_high, n_runs``) in units
+    of ``10**exponent``: ``"0.961 [0.549, 1.12] (n=4)"`` for 9.61e4 [5.49e4, 1.12e5] at exponent 5."""
+    from otta_lib import stats
+
+    scale = 10.0 ** -exponent
+    scaled = {k: row[k] * scale if row.get(k) is not None else None for k in ("estimate", "ci_low", "ci_high")}
+    return stats.format_ci(scaled["estimate"], scaled["ci_low"], scaled["ci_high"], row["n_runs"], digits=digits)
