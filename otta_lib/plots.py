@@ -229,15 +229,19 @@ def interval_plot(table, title: str, xlabel: str, ax=None, *, panel: str = "metr
                         solid_capstyle="butt")
             ax.plot([r["estimate"]], [yi], marker=marker, color=color, markersize=6,
                     markerfacecolor=color if has_ci else "white", linestyle="none")
+        if not np.isfinite(rows["estimate"].to_numpy(dtype=float)).any():  # say so rather than draw empty axes
+            ax.text(0.5, 0.5, "no estimate\n(no kept run, or undefined\non every kept run)", ha="center",
+                    va="center", transform=ax.transAxes, fontsize=8, color="0.4")
+            ax.set_xticks([])
+        elif engineering:
+            engineering_ticks(ax, "x", nbins=4)
         if reference is not None:
             ax.axvline(reference, color="grey", linestyle=":", linewidth=1)
         ax.set_yticks(y, order)
         ax.set_ylim(-0.7, len(order) - 0.3)
         ax.set(title=str(value), xlabel=xlabel)
-        if engineering:
-            engineering_ticks(ax, "x", nbins=4)
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.tight_layout(w_pad=1.5)
     return fig
 
 
