@@ -50,6 +50,7 @@ __all__ = [
     "THESIS_CONDITIONING",
     "HIGHER_IS_BETTER",
     "aggregate",
+    "iqm",
     "probability_of_improvement",
     "probability_of_improvement_over",
     "performance_profile",
@@ -84,8 +85,22 @@ HIGHER_IS_BETTER: dict[str, bool] = {
     "resilience": False, "steps_to_shortcut": False,
 }
 
+def iqm(scores: np.ndarray) -> float:
+    """The interquartile mean over all runs and tasks: rliable's ``aggregate_iqm``, which is
+    ``scipy.stats.trim_mean(scores, 0.25, axis=None)``, computed the same way (the same partition, slice and mean,
+    so bit-identical; NaN propagates) but without scipy's per-call signature inspection. That inspection costs
+    about 0.5 ms a call, and a bootstrap calls it once per resample: it was most of the time of every IQM table
+    (2,000 resamples per cell)."""
+    a = np.asarray(scores, dtype=float).ravel()
+    if a.size == 0 or np.isnan(a).any():
+        return np.float64(np.nan)
+    low = int(0.25 * a.size)
+    part = np.partition(a, (low, a.size - low - 1))
+    return np.mean(part[low:a.size - low])
+
+
 METRICS: dict[str, Callable[[np.ndarray], float]] = {
-    "iqm": rly_metrics.aggregate_iqm,
+    "iqm": iqm,
     "mean": rly_metrics.aggregate_mean,
     "median": rly_metrics.aggregate_median,
 }

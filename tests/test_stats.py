@@ -325,3 +325,13 @@ def test_adaptive_frequency_from_per_run_table():
         S.adaptive_frequency(per_run, old_solution="measure")
     with pytest.raises(ValueError, match="old_solution"):
         S.adaptive_frequency(per_run, old_solution="skip")
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (2, 1), (3, 1), (5, 4), (7, 3), (10, 5), (13,)])
+def test_iqm_is_rliables_bit_for_bit(shape):
+    rng = np.random.default_rng(sum(shape))
+    for scores in (rng.normal(size=shape), rng.integers(0, 3, size=shape),  # ties
+                   np.round(rng.random(size=shape), 1), rng.exponential(size=shape) * 1e5):
+        assert S.iqm(scores) == rly_metrics.aggregate_iqm(scores)
+    assert np.isnan(S.iqm(np.array([[1.0], [np.nan], [2.0]])))
+    assert np.isnan(rly_metrics.aggregate_iqm(np.array([[1.0], [np.nan], [2.0]])))
