@@ -235,10 +235,6 @@ def execute_notebook(chapter: str, scale: str = "small", *, reps: int = 2000, da
     stay. A failed cell raises :class:`ReportError` naming the cell and its error, with ``output`` and
     ``figures_dir`` untouched; the failed execution is kept in a temporary folder the message names.
     """
-    import nbformat
-    import papermill
-    from papermill.exceptions import PapermillExecutionError
-
     spec = get_chapter(chapter)
     data = check_report_arguments(chapter, scale, reps, data_dir)
     source = REPO / "notebooks" / spec.notebook
@@ -249,15 +245,32 @@ def execute_notebook(chapter: str, scale: str = "small", *, reps: int = 2000, da
     # executions, and the terminal's bar (papermill's, ``progress``) must not change the notebook's bytes.
     recorded = {"scale": scale, "reps": reps, "progress": False, "data_dir": _relative_to_notebooks(data),
                 "figures_dir": _relative_to_notebooks(figures)}
-    work = Path(tempfile.mkdtemp(prefix=f"otta-report-{chapter}-"))
-    executed, work_figures = work / spec.notebook, work / "figures"
+    return run_notebook(source, output, figures, recorded, {}, f"{chapter}, {scale} scale", progress=progress)
+
+
+def run_notebook(source: Path, output: Path, figures: Path, recorded: dict, overrides: dict, label: str,
+                 progress: bool = False) -> Path:
+    """Execute ``source`` with papermill, all or nothing, into ``output`` and its files into ``figures``.
+
+    ``recorded`` are the parameters the executed notebook shows (paths relative to ``notebooks/``);
+    ``overrides`` replace some of them for the execution only (e.g. absolute data paths); ``figures_dir`` always
+    points the execution at a temporary folder. Only when every cell ran are the notebook (normalised) and the
+    files it wrote (CSV tables normalised) moved into place; a failed cell raises :class:`ReportError` naming
+    ``label``, the cell and its error, and leaves ``output`` and ``figures`` untouched.
+    """
+    import nbformat
+    import papermill
+    from papermill.exceptions import PapermillExecutionError
+
+    work = Path(tempfile.mkdtemp(prefix=f"otta-report-{source.stem}-"))
+    executed, work_figures = work / source.name, work / "figures"
     work_figures.mkdir()
     try:
-        papermill.execute_notebook(str(source), str(executed), parameters={**recorded,
-                                                                           "figures_dir": str(work_figures)},
+        papermill.execute_notebook(str(source), str(executed),
+                                   parameters={**recorded, **overrides, "figures_dir": str(work_figures)},
                                    kernel_name="python3", cwd=str(REPO / "notebooks"), progress_bar=progress)
     except PapermillExecutionError as e:
-        raise ReportError(f"{spec.notebook} ({chapter}, {scale} scale) failed in cell In [{e.exec_count}]: "
+        raise ReportError(f"{source.name} ({label}) failed in cell In [{e.exec_count}]: "
                           f"{e.ename}: {e.evalue}\n{output} and {figures} are unchanged; the failed execution "
                           f"is {executed}", executed) from None
     except BaseException:

@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -399,10 +397,6 @@ def execute_card(data_dir, suite: str, *, reps: int = 2000, runs_dir=None, outpu
     folder; the notebook (volatile metadata stripped) and its files (tables normalised) are moved into place only
     when every cell ran; a failed cell is a :class:`~otta_lib.reports.ReportError` that leaves both untouched.
     """
-    import nbformat
-    import papermill
-    from papermill.exceptions import PapermillExecutionError
-
     from otta_lib import reports
 
     reports.check_scale(suite)
@@ -413,39 +407,12 @@ def execute_card(data_dir, suite: str, *, reps: int = 2000, runs_dir=None, outpu
     runs = Path(runs_dir) if runs_dir is not None else reports.REPO / "data" / "runs"
     output = Path(output) if output is not None else data / NOTEBOOK
     figures = Path(figures_dir) if figures_dir is not None else data / "figures"
-    source = reports.REPO / "notebooks" / NOTEBOOK
     recorded = {"scale": suite, "reps": reps, "progress": False, "data_dir": reports._relative_to_notebooks(data),
                 "figures_dir": reports._relative_to_notebooks(figures),
                 "runs_dir": reports._relative_to_notebooks(runs)}
-    work = Path(tempfile.mkdtemp(prefix="otta-report-card-"))
-    executed, work_figures = work / NOTEBOOK, work / "figures"
-    work_figures.mkdir()
-    try:
-        papermill.execute_notebook(str(source), str(executed),
-                                   parameters={**recorded, "data_dir": str(data.resolve()),
-                                               "runs_dir": str(runs.resolve()), "figures_dir": str(work_figures)},
-                                   kernel_name="python3", cwd=str(reports.REPO / "notebooks"), progress_bar=progress)
-    except PapermillExecutionError as e:
-        raise reports.ReportError(f"{NOTEBOOK} ({data}, {suite} scale) failed in cell In [{e.exec_count}]: "
-                                  f"{e.ename}: {e.evalue}\n{output} and {figures} are unchanged; the failed "
-                                  f"execution is {executed}", executed) from None
-    except BaseException:
-        shutil.rmtree(work, ignore_errors=True)
-        raise
-    try:
-        nb = reports.normalise_notebook(nbformat.read(executed, as_version=4), recorded)
-        written = sorted(p for p in work_figures.rglob("*") if p.is_file())
-        for path in written:
-            if path.suffix == ".csv":
-                reports.normalise_csv(path)
-        staged = work / "normalised.ipynb"
-        nbformat.write(nb, staged)
-        for path in written:
-            reports._place(path, figures / path.relative_to(work_figures))
-        reports._place(staged, output)
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
-    return output
+    return reports.run_notebook(reports.REPO / "notebooks" / NOTEBOOK, output, figures, recorded,
+                                {"data_dir": str(data.resolve()), "runs_dir": str(runs.resolve())},
+                                f"{data}, {suite} scale", progress=progress)
 
 
 def manifests(data_dir) -> list[dict]:
