@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -339,15 +340,12 @@ def verdict_table(card: Card, runs: pd.DataFrame, poi: pd.DataFrame) -> pd.DataF
 def curves_figure(card: Card, runs: pd.DataFrame, reps: int):
     """The adaptation curves: per task, the IQM training return over runs on a grid of env steps since the
     injection, the agent's and PPO's with 95% CIs, the study's other agents as thin grey lines."""
-    import matplotlib.pyplot as plt
-    from matplotlib.ticker import MaxNLocator
-
     from otta_lib import plots
 
-    plots.style()
     base = labels().get(BASELINE, BASELINE)
-    fig, axes = plt.subplots(1, len(card.tasks), figsize=(4.4 * len(card.tasks), 3.8), squeeze=False)
-    for ax, t in zip(axes[0], card.tasks):
+    fig, axes, spare = plots.panel_grid(len(card.tasks), ncols=2, spare=len(card.tasks) % 2 == 1,
+                                        panel_size=(5.0, 3.4))
+    for ax, t in zip(axes, card.tasks):
         window = min(50, last_n(t))
         grid = np.linspace(-t.template.pre_steps, t.template.post_steps, 101)
         tables = {**t.agent, **t.references}
@@ -369,17 +367,17 @@ def curves_figure(card: Card, runs: pd.DataFrame, reps: int):
                 ax.plot(c["step"], c["estimate"], color="0.6", linewidth=0.8, alpha=0.7,
                         label=None if others else "other thesis agents (IQM)")
                 others = True
-        # the agent and PPO keep their colours on every panel, whether or not the agent has runs there yet
-        ax.set_prop_cycle(color=[plots.PALETTE[0 if label.startswith(f"{card.name} (") else 1] for label in shown]
-                          or [plots.PALETTE[0]])
-        plots.learning_curves(shown, title=f"{t.task.category}: {t.novelty}\n({t.template.env_id.split('/')[-1]})",
-                              ylabel=f"episode return ({window}-episode mean)", ax=ax)
-        ax.legend(loc="best", fontsize=7)
-        ax.xaxis.set_major_locator(MaxNLocator(5))
-        ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
+        # the agent in the report card's colour, PPO in its own, on every panel (plots.AGENT_STYLES); the run
+        # counts differ per task, so they go in the panel's title and the shared legend names the agents only
+        counts = ", ".join(shown) or f"no runs of {card.name} yet"
+        plots.learning_curves(shown, title=f"{t.task.category}: {t.novelty} ({t.template.env_id.split('/')[-1]})"
+                              f"\n{counts}", ylabel=f"episode return ({window}-episode mean)", ax=ax, legend=False)
+        for line in ax.get_lines():
+            line.set_label(re.sub(r" \(\d+ runs?\)$", "", line.get_label()))
     fig.suptitle(f"Adaptation curves of {card.name} beside the thesis's agents ({card.suite} scale): IQM over runs "
                  f"of the training return, 95% CIs")
     fig.tight_layout()
+    plots.legend_outside(fig, axes, spare_ax=spare, ncol=2)
     return fig
 
 
