@@ -30,7 +30,8 @@ from otta_lib.agents.dreamer.bottleneck import Bottleneck, IdentityBottleneck
 from otta_lib.agents.dreamer.config import DreamerConfig, check_spaces, image_stages
 from otta_lib.agents.dreamer.maths import (ReturnNormalizer, TwoHot, kl_loss, lambda_returns, sample_onehot, symlog,
                                            unimix_logprobs)
-from otta_lib.agents.dreamer.networks import ConvDecoder, ConvEncoder, VectorDecoder, VectorEncoder, mlp
+from otta_lib.agents.dreamer.networks import (ConvDecoder, ConvEncoder, OneHotFeat, VectorDecoder, VectorEncoder, mlp,
+                                              onehot_index, run_mlp)
 from otta_lib.agents.dreamer.replay import SequenceReplay, Selector, UniformSelector
 from otta_lib.agents.dreamer.rssm import RSSM
 
@@ -45,11 +46,11 @@ class ScalarHead(nn.Module):
         out = twohot.n if self.twohot is not None else 1
         self.net = mlp(inp, config.size.units, config.size.layers, config, out=out, zero_out=config.zero_init_heads)
 
-    def mean(self, x: torch.Tensor) -> torch.Tensor:
-        return self.mean_of(self.net(x))
+    def mean(self, x) -> torch.Tensor:
+        return self.mean_of(run_mlp(self.net, x))
 
-    def nll(self, x: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-        return self.nll_of(self.net(x), target)
+    def nll(self, x, target: torch.Tensor) -> torch.Tensor:
+        return self.nll_of(run_mlp(self.net, x), target)
 
     def mean_of(self, out: torch.Tensor) -> torch.Tensor:
         return self.twohot.mean(out) if self.twohot is not None else out.squeeze(-1)
@@ -109,7 +110,7 @@ class Actor(nn.Module):
                        out=action_dim if discrete else 2 * action_dim)
 
     def _params(self, latent):
-        out = self.net(latent)
+        out = run_mlp(self.net, latent)
         if self.discrete:
             return unimix_logprobs(out, self.config.unimix), None
         mean, std = out.chunk(2, -1)
@@ -393,14 +394,24 @@ class DreamerAgent:
         """
         c = self.config
         backprop = (c.actor_grad_continuous if not self.discrete else c.actor_grad_discrete) == "dynamics"
+        # With the identity bottleneck every consumer's input is cat(h, z) with z one-hot, and the states are
+        # handed around as OneHotFeat so that the first layers sum z's weight columns (networks.run_mlp).
+        sparse = type(self.wm.bottleneck) is IdentityBottleneck
+        classes = self.wm.rssm.classes
         _flag_grads(self.wm, False)
         _flag_grads(self.critic, False)
-        logps, entropies = [], []
+        logps, entropies, actions, hs, zs, indices, latents = [], [], [], [h], [z], [], []
         try:
             with torch.set_grad_enabled(backprop):
-                latents, actions = [self.wm.latent(h, z)[0]], []
+                index = onehot_index(z, classes) if sparse else None
+                indices.append(index)
+                if not sparse:
+                    latents.append(self.wm.latent(h, z)[0])
                 for _ in range(c.horizon):
-                    state = latents[-1].detach()
+                    if sparse:
+                        state = OneHotFeat(h.detach(), z.detach(), index)
+                    else:
+                        state = latents[-1].detach()
                     if backprop:
                         a = self.actor.sample(state, self.gen)
                     else:
@@ -410,23 +421,59 @@ class DreamerAgent:
                             a, logp, entropy = self.actor.sample_logp_entropy(state, self.gen)
                         logps.append(logp)
                         entropies.append(entropy)
-                    h, z = self.wm.rssm.img_step(h, z, a, self.gen)
-                    latents.append(self.wm.latent(h, z)[0])
+                    if sparse:
+                        h, z, index = self.wm.rssm.img_step_indexed(h, z, index, a, self.gen)
+                    else:
+                        h, z = self.wm.rssm.img_step(h, z, a, self.gen)
+                        latents.append(self.wm.latent(h, z)[0])
+                    hs.append(h)
+                    zs.append(z)
+                    indices.append(index)
                     actions.append(a)
-                feats, actions = torch.stack(latents), torch.stack(actions)
-                rewards = self.wm.reward.mean(feats[1:])
-                cont = torch.sigmoid(self.wm.cont(feats[1:]).squeeze(-1))
-                critic_out = None
+                actions = torch.stack(actions)
+                # s_1..s_H are stacked on their own and the reward / continue heads run on them directly: had they
+                # run on a slice [1:] of the whole trajectory, backward would allocate (and page in) a zero-filled
+                # gradient of the full (H+1, N, F) stack per slice; cat's backward only takes views.
+                if sparse and not backprop:
+                    # No graph: h and z are written straight into the (H+1, N, F) states, the heads read views.
+                    feats = hs[0].new_empty((c.horizon + 1, hs[0].shape[0], hs[0].shape[1] + zs[0].shape[1]))
+                    deter = hs[0].shape[1]
+                    for t, (hh, zz) in enumerate(zip(hs, zs)):
+                        feats[t, :, :deter], feats[t, :, deter:] = hh, zz
+                    every = OneHotFeat(feats[..., :deter], feats[..., deter:], torch.stack(indices))
+                    nexts = OneHotFeat(every.h[1:], every.z[1:], every.index[1:])
+                    firsts = OneHotFeat(every.h[:-1], every.z[:-1], every.index[:-1])
+                elif sparse:
+                    h_next, z_next, i_next = torch.stack(hs[1:]), torch.stack(zs[1:]), torch.stack(indices[1:])
+                    nexts = OneHotFeat(h_next, z_next, i_next)
+                    every = OneHotFeat(torch.cat([hs[0][None], h_next]), torch.cat([zs[0][None], z_next]),
+                                       torch.cat([indices[0][None], i_next]))
+                    feats = every.dense
+                    firsts = OneHotFeat(every.h[:-1].detach(), every.z[:-1].detach(), every.index[:-1])
+                else:
+                    nexts = torch.stack(latents[1:])
+                    every = feats = torch.cat([latents[0][None], nexts])
+                    firsts = feats[:-1].detach()
+                rewards = self.wm.reward.mean(nexts)
+                cont = torch.sigmoid(run_mlp(self.wm.cont, nexts).squeeze(-1))
+                critic_out = slow_values = None
                 if backprop:
-                    values = (self.slow_critic if c.returns_from_slow else self.critic).mean(feats)
+                    # The values carry the graph to the states (the critic is frozen here); the critic loss makes
+                    # its own pass on the detached states. (Sharing one pass would need the actor's backward to
+                    # keep the whole imagination graph alive for the critic's: ~+300 MiB at size XS.)
+                    values = (self.slow_critic if c.returns_from_slow else self.critic).mean(every)
+                    _flag_grads(self.critic, True)
+                    critic_out = run_mlp(self.critic.net, firsts)
                 else:
                     # One critic pass serves both the λ-return bootstrap and the critic loss.
                     _flag_grads(self.critic, True)
                     with torch.enable_grad():       # (slicing too: a view made under no_grad drops the graph)
-                        out = self.critic.net(feats)
+                        out = run_mlp(self.critic.net, every)
                         critic_out = out[:-1]
-                    values = (self.slow_critic.mean(feats) if c.returns_from_slow
-                              else self.critic.mean_of(out.detach()))
+                    values = self.slow_critic.mean(every) if c.returns_from_slow else self.critic.mean_of(out.detach())
+                if c.slow_critic_reg > 0:
+                    with torch.no_grad():           # the slow critic's regularisation target (V3)
+                        slow_values = self.slow_critic.mean(firsts)
                 discounts = c.gamma * cont
                 returns = lambda_returns(rewards, values, discounts, c.lam)
         finally:
@@ -446,7 +493,8 @@ class DreamerAgent:
                              values=values.detach(), returns=returns, advantages=advantages, weights=weights,
                              start_index=torch.arange(h.shape[0]),
                              policy_logp=torch.stack(logps) if logps else None,
-                             policy_entropy=torch.stack(entropies) if entropies else None, critic_out=critic_out)
+                             policy_entropy=torch.stack(entropies) if entropies else None, critic_out=critic_out,
+                             slow_values=slow_values)
 
     def _actor_loss(self, b: ImaginedBatch) -> torch.Tensor:
         """REINFORCE  -ln π(a|s) sg(A) (discrete) or dynamics backprop -R/S (continuous), minus η H[π]."""
@@ -472,8 +520,11 @@ class DreamerAgent:
         out = b.critic_out if b.critic_out is not None else self.critic.net(states)
         loss = self.critic.nll_of(out, b.returns.detach())
         if c.slow_critic_reg > 0:
-            with torch.no_grad():
-                slow = self.slow_critic.mean(states)
+            if b.slow_values is not None:
+                slow = b.slow_values
+            else:
+                with torch.no_grad():
+                    slow = self.slow_critic.mean(states)
             loss = loss + c.slow_critic_reg * self.critic.nll_of(out, slow)
         return (b.weights * loss).mean()
 

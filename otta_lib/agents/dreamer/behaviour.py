@@ -35,6 +35,7 @@ class ImaginedBatch:
     policy_logp: torch.Tensor | None = None     # (H, N) ln π(a_t | s_t)
     policy_entropy: torch.Tensor | None = None  # (H, N) H[π(· | s_t)]
     critic_out: torch.Tensor | None = None      # (H, N, bins or 1) critic outputs at s_0..s_{H-1}
+    slow_values: torch.Tensor | None = None     # (H, N) slow-critic values at s_0..s_{H-1} (detached)
 
     @property
     def size(self) -> int:

@@ -62,13 +62,23 @@ def sample_onehot(logprobs: torch.Tensor, generator: torch.Generator | None,
                   straight_through: bool = True) -> torch.Tensor:
     """A one-hot sample per row (Gumbel-max); with ``straight_through`` gradients flow as through the probs
     (V2 §2.1, Bengio et al. 2013: sample + probs - sg(probs))."""
+    return sample_onehot_index(logprobs, generator, straight_through)[0]
+
+
+def sample_onehot_index(logprobs: torch.Tensor, generator: torch.Generator | None,
+                        straight_through: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`sample_onehot` and the sampled class of each row, (..., 1) int64.
+
+    Where no graph is recorded (acting, REINFORCE imagination) the straight-through term is skipped: its value
+    is zero, it would only cost three passes over the probabilities (and round the one to 1 ± 1 ulp).
+    """
     uniform = torch.rand(logprobs.shape, generator=generator).clamp_(1e-20, 1.0)
     index = (logprobs.detach() - torch.log(-torch.log(uniform))).argmax(-1, keepdim=True)
     onehot = torch.zeros_like(logprobs).scatter_(-1, index, 1.0)
-    if not straight_through:
-        return onehot
+    if not straight_through or not (torch.is_grad_enabled() and logprobs.requires_grad):
+        return onehot, index
     probs = logprobs.exp()
-    return onehot + probs - probs.detach()
+    return onehot + probs - probs.detach(), index
 
 
 def categorical_kl(logp: torch.Tensor, logq: torch.Tensor) -> torch.Tensor:

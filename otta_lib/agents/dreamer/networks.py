@@ -3,7 +3,10 @@ encoder/decoder for vectors, and the distribution heads' output layers (zero-ini
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from otta_lib.agents.dreamer.config import DreamerConfig
@@ -33,6 +36,78 @@ def mlp(inp: int, units: int, layers: int, config: DreamerConfig, out: int | Non
             nn.init.zeros_(head.bias)
         mods.append(head)
     return nn.Sequential(*mods)
+
+
+@dataclass
+class OneHotFeat:
+    """A model state ``cat(h, z)`` that also knows where z's ones are, so that a Linear over it can add up the
+    S weight columns the ones select instead of multiplying S·K mostly-zero inputs (S·K = 1024 of the 1280
+    inputs at size XS). ``z`` is the straight-through one-hot (its value is a one-hot; its graph, if any, goes to
+    the probabilities), ``index`` (.., S) the flat column s·K + k of each latent's class. Used in imagination,
+    where the same states feed the actor, the reward / continue heads and both critics."""
+
+    h: torch.Tensor
+    z: torch.Tensor
+    index: torch.Tensor
+
+    @property
+    def dense(self) -> torch.Tensor:
+        return torch.cat([self.h, self.z], -1)
+
+
+def onehot_index(z: torch.Tensor, classes: int) -> torch.Tensor:
+    """Flat column indices (.., S) of the ones of a (.., S·K) one-hot."""
+    stoch = z.shape[-1] // classes
+    k = z.detach().reshape(*z.shape[:-1], stoch, classes).argmax(-1)
+    return k + torch.arange(stoch) * classes
+
+
+class _OneHotLinear(torch.autograd.Function):
+    """``cat(dense, onehot) @ weight.T`` (or ``cat(onehot, dense)`` with ``onehot_first``) for 2-D inputs whose
+    one-hot part is given by its column ``index`` (N, S): the one-hot product is a sum of S weight columns per
+    row (``embedding_bag``). Backward is the ordinary Linear's: gradients to the dense part, to the one-hot
+    (for straight-through / dynamics backprop) and to the weight, by dense matmuls."""
+
+    @staticmethod
+    def forward(ctx, dense, onehot, index, weight, onehot_first):
+        n_hot = onehot.shape[-1]
+        w_hot, w_dense = ((weight[:, :n_hot], weight[:, n_hot:]) if onehot_first
+                          else (weight[:, dense.shape[-1]:], weight[:, :dense.shape[-1]]))
+        ctx.save_for_backward(dense, onehot, weight)
+        ctx.onehot_first = onehot_first
+        return torch.addmm(F.embedding_bag(index, w_hot.t().contiguous(), mode="sum"), dense, w_dense.t())
+
+    @staticmethod
+    def backward(ctx, dy):
+        dense, onehot, weight = ctx.saved_tensors
+        n_hot, first = onehot.shape[-1], ctx.onehot_first
+        w_hot, w_dense = ((weight[:, :n_hot], weight[:, n_hot:]) if first
+                          else (weight[:, dense.shape[-1]:], weight[:, :dense.shape[-1]]))
+        g_dense = dy @ w_dense if ctx.needs_input_grad[0] else None
+        g_hot = dy @ w_hot if ctx.needs_input_grad[1] else None
+        g_w = None
+        if ctx.needs_input_grad[3]:
+            parts = (dy.t() @ onehot, dy.t() @ dense)
+            g_w = torch.cat(parts if first else parts[::-1], -1)
+        return g_dense, g_hot, None, g_w, None
+
+
+def onehot_linear(linear: nn.Linear, dense: torch.Tensor, onehot: torch.Tensor, index: torch.Tensor,
+                  onehot_first: bool = False) -> torch.Tensor:
+    """``linear(cat(dense, onehot))`` (or ``cat(onehot, dense)``) via :class:`_OneHotLinear`, any leading axes."""
+    lead = dense.shape[:-1]
+    y = _OneHotLinear.apply(dense.reshape(-1, dense.shape[-1]), onehot.reshape(-1, onehot.shape[-1]),
+                            index.reshape(-1, index.shape[-1]), linear.weight, onehot_first)
+    if linear.bias is not None:
+        y = y + linear.bias
+    return y.reshape(*lead, -1)
+
+
+def run_mlp(net: nn.Sequential, x) -> torch.Tensor:
+    """``net(x)``; for a :class:`OneHotFeat` the first Linear takes the one-hot shortcut."""
+    if isinstance(x, OneHotFeat):
+        return net[1:](onehot_linear(net[0], x.h, x.z, x.index))
+    return net(x)
 
 
 class VectorEncoder(nn.Module):

@@ -16,8 +16,8 @@ import torch
 from torch import nn
 
 from otta_lib.agents.dreamer.config import DreamerConfig
-from otta_lib.agents.dreamer.maths import sample_onehot, unimix_logprobs
-from otta_lib.agents.dreamer.networks import activation, mlp
+from otta_lib.agents.dreamer.maths import sample_onehot, sample_onehot_index, unimix_logprobs
+from otta_lib.agents.dreamer.networks import activation, mlp, onehot_linear
 
 
 class NormGRUCell(nn.Module):
@@ -71,6 +71,14 @@ class RSSM(nn.Module):
         """One step of imagination: (h, z, a) → (h', ẑ' ~ prior)."""
         h = self.gru(self.img_in(torch.cat([z, action], -1)), h)
         return h, self._sample(self.prior(h), generator)
+
+    def img_step_indexed(self, h, z, z_index, action, generator=None):
+        """:meth:`img_step` for a z whose one-hot columns ``z_index`` are known (:func:`onehot_index`): the
+        input layer sums z's weight columns instead of a dense matmul; returns (h', ẑ', ẑ' index)."""
+        x = self.img_in[1:](onehot_linear(self.img_in[0], action, z, z_index, onehot_first=True))
+        h = self.gru(x, h)
+        z, k = sample_onehot_index(self.prior(h), generator)
+        return h, z.flatten(-2), k.squeeze(-1) + torch.arange(self.stoch) * self.classes
 
     def obs_step(self, h, z, action, embed, is_first, generator=None):
         """One filtering step with reset at ``is_first`` (bool/float (N,)); returns (h, z, posterior logp)."""
