@@ -95,3 +95,25 @@ def test_percentile_normaliser_ema_and_floor():
     small = ReturnNormalizer(decay=0.0)
     small.update(torch.linspace(0.0, 0.5, 101))
     assert small.scale().item() == 1.0
+
+
+@pytest.mark.parametrize("onehot_first", [False, True])
+def test_onehot_linear_is_the_dense_linear_forward_and_backward(onehot_first):
+    from otta_lib.agents.dreamer.networks import onehot_index, onehot_linear
+
+    torch.manual_seed(0)
+    stoch, classes, deter, n = 4, 5, 6, 7
+    linear = torch.nn.Linear(deter + stoch * classes, 3).double()
+    h = torch.randn(2, n, deter, dtype=torch.double, requires_grad=True)
+    k = torch.randint(0, classes, (2, n, stoch))
+    z = torch.nn.functional.one_hot(k, classes).reshape(2, n, stoch * classes).double().requires_grad_(True)
+    index = onehot_index(z, classes)
+    assert torch.equal(index, k + torch.arange(stoch) * classes)
+    fast = onehot_linear(linear, h, z, index, onehot_first=onehot_first)
+    dense = linear(torch.cat([z, h] if onehot_first else [h, z], -1))
+    torch.testing.assert_close(fast, dense)
+    weights = torch.randn_like(fast)
+    grads_fast = torch.autograd.grad((fast * weights).sum(), (h, z, linear.weight))
+    grads_dense = torch.autograd.grad((dense * weights).sum(), (h, z, linear.weight))
+    for a, b in zip(grads_fast, grads_dense):
+        torch.testing.assert_close(a, b)
