@@ -14,6 +14,8 @@ The style, in one place:
 
 from __future__ import annotations
 
+import json
+
 import re
 import textwrap
 from pathlib import Path
@@ -151,8 +153,39 @@ def save(fig, name: str, figures_dir="figures", *, title: str | None = None) -> 
     title = figure_title(fig) if title is None else " ".join(title.split())
     fig.savefig(paths[0], bbox_inches="tight",
                 metadata={"Title": title, "CreationDate": None, "Producer": None, "Creator": None})
-    fig.savefig(paths[1], bbox_inches="tight", metadata={"Title": title, "Software": None})
+    # after a draw, so that tick labels exist for axis_labels to read
+    fig.savefig(paths[1], bbox_inches="tight",
+                metadata={"Title": title, "Software": None, "Axes": json.dumps(axis_labels(fig))})
     return paths
+
+
+def _categorical(axis) -> bool:
+    """Whether an axis's tick labels are words (a categorical axis, named by its ticks) rather than numbers."""
+    texts = [t.get_text().replace("\u2212", "-") for t in axis.get_ticklabels() if t.get_text().strip()]
+    return bool(texts) and not any(re.fullmatch(r"[-+]?[\d.,]+(e[-+]?\d+)?[kMGµmnp%]?", t) for t in texts)
+
+
+def axis_labels(fig) -> list[dict]:
+    """``{"x": label, "y": label}`` of every panel that shows axes with data (renders, legend cells and hidden
+    panels excluded). A categorical axis is named by its tick labels: ``"(categories)"`` unless it has a label.
+    :func:`save` writes this list into the PNG's ``Axes`` text, where a test checks that no label is missing."""
+    out = []
+    for ax in fig.axes:
+        if not ax.axison or not ax.has_data() or not ax.get_visible():
+            continue
+        labels = {}
+        for name, axis in (("x", ax.xaxis), ("y", ax.yaxis)):
+            # a shared axis is labelled (or named by its category ticks) once, on one of its panels
+            shared = (ax.get_shared_x_axes() if name == "x" else ax.get_shared_y_axes()).get_siblings(ax)
+            panels = [ax] + [a for a in shared if a is not ax]
+            text = next((t for t in (getattr(a, f"{name}axis").get_label().get_text().strip() for a in panels)
+                         if t), "")
+            if not text and (not axis.get_visible() or any(_categorical(getattr(a, f"{name}axis"))
+                                                           for a in panels)):
+                text = "(categories)"
+            labels[name] = text
+        out.append(labels)
+    return out
 
 
 def _line_style(label: str, ax) -> dict:

@@ -352,3 +352,49 @@ def scaled_cell(row, exponent: int, *, digits: int = 3) -> str:
     scale = 10.0 ** -exponent
     scaled = {k: row[k] * scale if row.get(k) is not None else None for k in ("estimate", "ci_low", "ci_high")}
     return stats.format_ci(scaled["estimate"], scaled["ci_low"], scaled["ci_high"], row["n_runs"], digits=digits)
+
+
+def _steps(n: int) -> str:
+    """A step count as the tables print budgets: 500k, 2.5M."""
+    for size, suffix in ((1_000_000, "M"), (1_000, "k")):
+        if n >= size:
+            return f"{n / size:g}{suffix}"
+    return str(n)
+
+
+def scale_table(experiment: str, scale: str) -> pd.DataFrame:
+    """What a chapter's study runs at ``scale`` beside the thesis's setting (the ``paper`` preset), one row per
+    task: the env and grid, steps before and after the injection, seeds, parallel envs per run and the
+    evaluation schedule. Both sides are read from the sweeps the runner executes (``presets.sweep``), so the
+    table cannot drift from the runs. Tasks are paired in the presets' order; where ``scale`` substitutes a task
+    (chapter 4's cartpole for the thesis's walker) the two names differ on the row."""
+    import pandas as pd
+
+    from otta_lib.experiments.presets import sweep
+
+    check_scale(scale)
+
+    def tasks(s: str) -> list:
+        seen = {}
+        for spec in sweep(experiment, s):
+            seen.setdefault(spec.novelty, []).append(spec)
+        return list(seen.values())
+
+    def describe(specs) -> dict:
+        first = specs[0]
+        env = first.env_id.split("/")[-1].removesuffix("-v0")
+        grid = f"{first.size}×{first.size}" if first.size else "dm_control (state)"
+        return {"task": f"{first.novelty} ({env})", "grid": grid, "before": _steps(first.pre_steps),
+                "after": _steps(first.post_steps), "seeds": len({s.seed for s in specs}), "envs": first.n_envs,
+                "evaluation": f"{first.eval_episodes} episodes every {_steps(first.eval_every)} steps"}
+
+    ours, thesis = tasks(scale), tasks("paper")
+    if len(ours) != len(thesis):
+        raise ValueError(f"{experiment}: {len(ours)} tasks at {scale} but {len(thesis)} in the paper preset")
+    rows = []
+    for mine, theirs in zip(ours, thesis):
+        a, b = describe(mine), describe(theirs)
+        rows.append({f"{k} ({side})": v for side, d in ((scale, a), ("thesis", b)) for k, v in d.items()})
+    order = [f"{k} ({side})" for k in ("task", "grid", "before", "after", "seeds", "envs", "evaluation")
+             for side in (scale, "thesis")]
+    return pd.DataFrame(rows)[order]

@@ -1,5 +1,6 @@
 """The shared figure style (otta_lib.plots) and the thesis's table units (otta_lib.reports): fast, no notebook runs."""
 
+import json
 from pathlib import Path
 
 import matplotlib
@@ -62,11 +63,38 @@ def test_save_writes_the_title_into_png_and_pdf(tmp_path):
     assert b"A title over two lines" in pdf.read_bytes()
 
 
-def test_committed_chapter_figures_carry_a_title():
+def test_committed_chapter_figures_carry_a_title_and_axis_labels():
     pngs = [p for p in (REPO / "figures").glob("*.png") if p.name.startswith(CHAPTER_FIGURES)]
     assert pngs
     untitled = [p.name for p in pngs if not Image.open(p).info.get("Title", "").strip()]
     assert not untitled, f"figures saved without a title (plots.save): {untitled}"
+    # renders have no axes (an empty list); a figure saved without the metadata has none at all
+    unlabelled = {p.name: axes for p in pngs if (axes := json.loads(Image.open(p).info.get("Axes", "null"))) is None
+                  or any(not a["x"] or not a["y"] for a in axes)}
+    assert not unlabelled, f"figures without axis labels on every panel (or saved before plots.save wrote them): " \
+                           f"{unlabelled}"
+
+
+def test_axis_labels_read_panels_categories_and_shared_axes(tmp_path):
+    fig, axes = plt.subplots(1, 3, sharey=True)
+    axes[0].plot([0, 1], [0, 1])
+    axes[0].set(xlabel="env steps", ylabel="return")
+    axes[1].barh(["PPO", "RND"], [1, 2])
+    axes[1].set_xlabel("IQM")
+    axes[2].axis("off")  # a legend cell
+    png = plots.save(fig, "labels", tmp_path)[1]
+    assert json.loads(Image.open(png).info["Axes"]) == [{"x": "env steps", "y": "return"},
+                                                        {"x": "IQM", "y": "return"}]
+    axes[0].set_xlabel("")
+    assert plots.axis_labels(fig)[0]["x"] == ""
+    shared, grid = plt.subplots(1, 2, sharey=True)
+    for ax in grid:
+        ax.barh(["PPO", "RND"], [1, 2])
+        ax.set_xlabel("IQM")
+    shared.canvas.draw()  # the right panel's category ticks are hidden: it is named by the left one's
+    assert plots.axis_labels(shared) == [{"x": "IQM", "y": "(categories)"}] * 2
+    plt.close(shared)
+    plt.close(fig)
 
 
 def test_table_units_as_the_thesis_prints_them():

@@ -169,3 +169,24 @@ def test_executing_a_chapter_twice_writes_the_same_bytes(tmp_path):
     injected = next(c for c in nb.cells if "injected-parameters" in c.metadata.get("tags", []))
     # it records the folder the figures are in, not the temporary one it was executed with
     assert injected.id == reports.INJECTED_CELL_ID and f'figures_dir = "{figures.resolve()}"' in injected.source
+
+
+@pytest.mark.parametrize("experiment", ["novgrid", "exploration", "worldcloner"])
+def test_scale_table_reads_both_sides_from_the_sweeps(experiment):
+    from otta_lib.experiments.presets import sweep
+
+    table = reports.scale_table(experiment, "small")
+    paper = sweep(experiment, "paper")
+    novelties = list(dict.fromkeys(s.novelty for s in paper))
+    assert len(table) == len(novelties)
+    assert [t.split(" (")[0] for t in table["task (thesis)"]] == novelties
+    first = next(s for s in paper if s.novelty == novelties[0])
+    assert table["seeds (thesis)"].iat[0] == len({s.seed for s in paper if s.novelty == novelties[0]})
+    assert table["envs (thesis)"].iat[0] == first.n_envs
+    small = next(s for s in sweep(experiment, "small") if s.novelty == table["task (small)"].iat[0].split(" (")[0])
+    assert table["before (small)"].iat[0] == reports._steps(small.pre_steps)
+
+
+def test_scale_table_names_a_bad_scale():
+    with pytest.raises(ValueError, match="scale"):
+        reports.scale_table("novgrid", "huge")
