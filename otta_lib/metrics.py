@@ -286,8 +286,14 @@ def _no_adapt(df: pd.DataFrame, phase: str, no_adapt: str, eval_mode, max_episod
         ev = _select(df, phase, "eval", eval_mode)
         if len(ev):
             batch = ev[ev["env_step"] == ev["env_step"].iloc[0]]
-            # an evaluation run after a post-novelty update measures an adapted policy, not the old one
-            if (batch["policy_updates"] <= updates_at).all():
+            # an evaluation run after a post-novelty update measures an adapted policy, not the old one. The
+            # recorder's evaluation at the injection runs at the first step of the new phase, before any
+            # episode of it has ended: updates counted there beyond the last source episode's (an agent that
+            # updates every few steps, e.g. A2C at a rollout boundary on the injection step) were made on
+            # source data, so it still measures the old policy.
+            post_train = _select(df, phase, "train", None)
+            at_injection = not (post_train["env_step"] < batch["env_step"].iloc[0]).any()
+            if at_injection or (batch["policy_updates"] <= updates_at).all():
                 return float(batch["ret"].mean())
     if no_adapt == "eval":
         return math.nan

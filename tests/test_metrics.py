@@ -411,6 +411,14 @@ def test_no_adaptation_performance():
     ev = make_table([OLD] * 20, [0.5] * 30, update_every=20, evals=[(19, "post", "stochastic", [0.9, 0.7])])
     assert M.no_adaptation_performance(ev) == pytest.approx(0.8)
     assert M.no_adaptation_performance(ev, no_adapt="train") == pytest.approx(0.5)
+    # an agent updating every few steps (A2C): its evaluation at the injection carries an update beyond the last
+    # source episode's, made on source data before any post-novelty episode ended; it still reads the old policy
+    quick = make_table([OLD] * 20, [0.5] * 30, update_every=1, evals=[(19, "post", "stochastic", [0.9, 0.7])])
+    quick.loc[quick["eval"], "policy_updates"] += 1
+    assert M.no_adaptation_performance(quick, no_adapt="eval") == pytest.approx(0.8)
+    # ... but a first post-novelty evaluation after post-novelty episodes and updates is an adapted policy's
+    late = make_table([OLD] * 20, [0.5] * 30, update_every=1, evals=[(24, "post", "stochastic", [0.9, 0.7])])
+    assert math.isnan(M.no_adaptation_performance(late, no_adapt="eval"))
     # an agent updating after every episode has no episode of the old policy in the new env
     assert math.isnan(M.no_adaptation_performance(make_table(PRE, POST)))
     assert math.isnan(M.no_adaptation_performance(make_table(PRE, [])))
