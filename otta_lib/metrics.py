@@ -791,12 +791,14 @@ def shortcut_discovery(
       now exists, so it is right whether or not the novelty changed the old path's return too; the source
       asymptote measures it in the old environment.
     * ``target_asymptote`` ``A``: :func:`asymptotic_performance` of ``phase`` (last ``last_n`` episodes).
-    * ``shortcut_discovered``: ``A > Q + margin * |Q|``, a Python ``bool``; ``None`` where ``Q`` or ``A`` is
-      ``nan``. ``margin`` (default 0.01, i.e. 1% of the old return) keeps sampling noise from counting: two
-      samples of the same stochastic policy on the old path differ by a fraction of a percent, while a
+    * ``shortcut_discovered``: ``A > Q' + margin * |Q'|``, a Python ``bool``; ``None`` where ``Q`` or ``A`` is
+      ``nan``. ``Q'`` is ``Q``, or where the evaluation at the injection also ran in other modes (deterministic
+      beside stochastic), the best of them: the most the old path gives the old policy. ``margin`` (default
+      0.01, i.e. 1% of the old return) keeps sampling noise from counting: two samples of the same stochastic
+      policy on the old path differ by a fraction of a percent, while a
       MiniGrid shortcut of even a few steps gains more (LavaProof's: 0.970 -> 0.9925, +2.3%).
     * ``steps_to_shortcut``: env steps from the injection point to the end of the first ``phase`` episode whose
-      trailing ``window``-episode mean exceeds ``Q + margin * |Q|``; ``nan`` unless the shortcut was
+      trailing ``window``-episode mean exceeds ``Q' + margin * |Q'|``; ``nan`` unless the shortcut was
       discovered (a curve that crossed and fell back found nothing it kept), or if the smoothed curve never
       crossed (possible only with ``window > last_n``).
 
@@ -822,7 +824,15 @@ def shortcut_discovery(
     out.update(old_path_return=q, target_asymptote=a)
     if math.isnan(q) or math.isnan(a):
         return out
-    bar = q + margin * abs(q)
+    best = q
+    if no_adapt in ("auto", "eval") and df["eval"].any():
+        # Where the injection evaluation also ran the old policy in other modes (greedy as well as sampled
+        # actions), the bar is the best of them: a stochastic policy that only sharpens on the old path after the
+        # novelty (A2C on LavaProof: sampled 0.946 -> 0.964, below the old path's greedy 0.97) found nothing new.
+        for mode in sorted(set(df.loc[df["eval"], "eval_mode"]) - {eval_mode}):
+            other = _no_adapt(df, phase, "eval", mode, max_episodes, injection_step, max_episodes)
+            best = best if math.isnan(other) else max(best, other)
+    bar = best + margin * abs(best)
     out["shortcut_discovered"] = bool(a > bar)
     if out["shortcut_discovered"]:
         smoothed = _smooth(curve["ret"].reset_index(drop=True), window, mp)

@@ -476,6 +476,20 @@ def test_shortcut_discovery_hand_computed():
     assert M.shortcut_discovery(noisy)["shortcut_discovered"] is False
     assert M.shortcut_discovery(noisy, margin=0.0)["shortcut_discovered"] is True
     assert M.shortcut_discovery(noisy, margin=0.0)["steps_to_shortcut"] == 110  # first window with one 0.975
+    # a stochastic policy that only sharpens on the old path after the novelty (sampled 0.94 at the injection,
+    # training return up to 0.96 < the old path's 0.97) finds no shortcut: the injection evaluation's greedy
+    # episodes (0.97) are the old path's best, and the bar; the same run with sampled evaluations only would count
+    sampled = [(19, "post", "stochastic", [0.94, 0.94])]
+    sharpen = make_table([0.94] * 20, [0.94] * 10 + [0.96] * 20, update_every=20,
+                         evals=sampled + [(19, "post", "deterministic", [OLD, OLD])])
+    got = M.shortcut_discovery(sharpen, eval_mode="stochastic", no_adapt="eval")
+    assert got["old_path_return"] == pytest.approx(0.94) and got["shortcut_discovered"] is False
+    only_sampled = make_table([0.94] * 20, [0.94] * 10 + [0.96] * 20, update_every=20, evals=sampled)
+    assert M.shortcut_discovery(only_sampled, eval_mode="stochastic", no_adapt="eval")["shortcut_discovered"]
+    # ... while a real shortcut (0.9925) clears the greedy old path too
+    found = make_table([0.94] * 20, [0.94] * 10 + [NEW] * 20, update_every=20,
+                       evals=sampled + [(19, "post", "deterministic", [OLD, OLD])])
+    assert M.shortcut_discovery(found, eval_mode="stochastic", no_adapt="eval")["shortcut_discovered"] is True
     # a run that never learned the source "discovers" anything: why stats reads it on source-converged runs
     naive = make_table([0.0] * 20, [0.0] * 10 + [NEW] * 20, update_every=20)
     assert M.shortcut_discovery(naive)["shortcut_discovered"] is True
