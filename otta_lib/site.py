@@ -344,9 +344,7 @@ def card_page(notebook_path: Path, figures_dir: Path, out_dir: Path) -> tuple[Pa
                                              lambda stem, scale: stem.replace("_", " "), figures_dir, out_dir,
                                              "otta evaluate AGENT --suite SCALE")
     csvs = sorted(figures_dir.glob(f"report_card_{agent}_{scale}_*.csv"))
-    info = folder_provenance(data_dir, "evaluate", scale) if data_dir.is_dir() else {
-        "experiment": "evaluate", "scale": scale, "folder": data_dir, "runs": 0, "bad_files": 0,
-        "commits": Counter(), "date": None, "date_source": None}
+    info = folder_provenance(data_dir, "evaluate", scale)  # no folder: 0 runs
     page = out_dir / f"{page_name}.ipynb"
     _write_with_footer(notebook, csvs, info, page)
     return page, {"agent": agent, "scale": scale, "provenance": info, "figures": number, "csvs": csvs,

@@ -248,3 +248,10 @@ def test_vectorization(env_id, phase):
     assert list(info["phase"]) == [phase, phase]
     vec.step(vec.action_space.sample())
     vec.close()
+
+
+@pytest.mark.parametrize("name", sorted(otta_lib.novgrid.NOVELTIES))
+def test_every_novelty_says_what_changes(name):
+    # Table 3.1 and the before/after captions print `change`; an empty one would be a blank cell
+    change = otta_lib.novgrid.NOVELTIES[name].change
+    assert "→" in change and all(side.strip() for side in change.split("→")), (name, change)
