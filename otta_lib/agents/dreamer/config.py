@@ -87,7 +87,11 @@ SMALL_TIMING = (
     "on DoorKeyChange-6x6, 3 sub-envs (2k prefill + 10k steps, 156 updates) took 0.209 CPU-s per update "
     "including its acting, projecting 44 CPU-min for 800k steps and 33 for 600k (at load ~10 on 2 cores the "
     "wall time was 3x the CPU time). Train ratio ~11 would fill the hour exactly; 8 leaves headroom. "
-    "Whether DreamerV2 learns DoorKey at this ratio within the chapter's budget was not piloted."
+    "Whether Dreamer learns at this ratio was piloted afterwards on LavaProof's source task alone "
+    "(data/pilots/dreamer-lavaproof-source, seed 0): V2 at ratio 8 (1.5k actor updates in 100k steps) and 32 "
+    "(3.6k in 60k) and V3 at 32 never reached the goal, V2 at ratio 256 did after ~5k updates (13k steps) and "
+    "collapsed again by 17k. At ratio 8 a LavaProof run makes 4.7k updates before its injection, a DoorKeyChange "
+    "run 7.8k: the small runs may not learn the source task, and the chapter says so where they do not."
 )
 
 
