@@ -14,6 +14,7 @@ from minigrid.envs.doorkey import DoorKeyEnv
 from minigrid.envs.empty import EmptyEnv
 from minigrid.minigrid_env import MiniGridEnv
 
+from otta_lib.novgrid import observation
 from otta_lib.novgrid.objects import KeyedDoor
 
 
@@ -119,10 +120,13 @@ MAX_SIZE = 64
 
 
 def make_base_env(name: str, size: int, **kwargs) -> MiniGridEnv:
-    """Construct a base grid world by name; unknown names or sizes are a ``ValueError`` naming the choices."""
+    """Construct a base grid world by name; unknown names or sizes are a ``ValueError`` naming the choices.
+
+    Its ``gen_obs`` is :mod:`otta_lib.novgrid.observation`'s faster one, identical to MiniGrid's.
+    """
     if name not in BASE_ENVS:
         raise ValueError(f"unknown NovGrid base env {name!r}; allowed: {sorted(BASE_ENVS)}")
     ctor, rule, ok = BASE_ENVS[name]
     if isinstance(size, bool) or not isinstance(size, int) or not ok(size) or size > MAX_SIZE:
         raise ValueError(f"{name} needs {rule} and size <= {MAX_SIZE}, got size={size!r}")
-    return ctor(size=size, **kwargs)
+    return observation.install(ctor(size=size, **kwargs))
