@@ -204,18 +204,31 @@ def test_switched_off_or_overridden_envs_keep_minigrids_observation(monkeypatch)
 # ---------------------------------------------------------------- a whole PPO run
 
 def test_a_ppo_run_is_the_same_with_and_without_the_fast_observation(monkeypatch):
+    """The smoke preset's LavaProof run: its episodes end at varied steps (the agent walks into lava), so a
+    different observation -- a different action sampled anywhere -- shows in the table. (The DoorKeyChange smoke
+    run would not do: every one of its episodes is truncated at 50 steps with return 0, whatever the agent sees.)
+    """
     from otta_lib.experiments.presets import sweep
     from otta_lib.experiments.runner import train
 
-    spec = replace(sweep("novgrid", "smoke")[0], seed=3)
+    spec = replace(sweep("novgrid", "smoke")[0], novelty="LavaProof", env="LavaShortcutMaze", seed=3)
     calls = []
     fast = observation.fast_gen_obs
-    monkeypatch.setattr(observation, "fast_gen_obs", lambda env: calls.append(1) or fast(env))
+
+    def checked(env):
+        obs = fast(env)
+        calls.append(1)
+        assert_same_obs(obs, MiniGridEnv.gen_obs(env))  # every observation the run renders, on its own states
+        return obs
+
+    monkeypatch.setattr(observation, "fast_gen_obs", checked)
     with_fast = train(spec, progress=False)
     assert len(calls) >= spec.total_steps  # the run did use it
     del calls[:]
     monkeypatch.setattr(observation, "ENABLED", False)
     without = train(spec, progress=False)
     assert not calls
-    assert set(with_fast["phase"]) == {"pre", "post"}
+    train_rows = with_fast[~with_fast["eval"]]
+    assert set(train_rows["phase"]) == {"pre", "post"}
+    assert train_rows["length"].nunique() > 5 and train_rows["ret"].nunique() > 2  # the table can tell
     pd.testing.assert_frame_equal(with_fast.drop(columns="wall_s"), without.drop(columns="wall_s"), check_exact=True)
