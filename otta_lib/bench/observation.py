@@ -4,7 +4,7 @@ For each env, two copies -- built with and without :mod:`otta_lib.novgrid.observ
 random action sequence (episodes reset as they end), taking turns every ``chunk`` steps and timed in process CPU
 time, so that machine noise hits both alike; the median over repeats is reported. ``gen_obs`` is timed on the
 states of one more rollout: at every step each of the two functions renders the same state once (order
-alternating).
+alternating). Each env is run with Python-int actions and with ``np.int64`` ones (what an SB3 vector env steps with).
 
 ``python -m otta_lib.bench.observation [steps] [repeats]``
 """
@@ -43,8 +43,12 @@ def _cpu_seconds(env, actions) -> float:
     return time.process_time() - start
 
 
-def bench_env(novelty, env, size, steps: int = 20_000, repeats: int = 3, chunk: int = 1000, seed: int = 0) -> dict:
-    actions = np.random.default_rng(seed).integers(0, 7, size=steps).tolist()
+def bench_env(novelty, env, size, steps: int = 20_000, repeats: int = 3, chunk: int = 1000, seed: int = 0,
+              numpy_actions: bool = False) -> dict:
+    """``numpy_actions``: step with ``np.int64`` actions (as an SB3 vector env does) instead of Python ints
+    (MiniGrid's ``action == self.actions.forward`` costs more with a numpy integer, the same in both variants)."""
+    actions = np.random.default_rng(seed).integers(0, 7, size=steps)
+    actions = list(actions) if numpy_actions else actions.tolist()
     rates = {"minigrid": [], "fast": []}
     for repeat in range(repeats):
         variants = {"minigrid": _make(novelty, env, size, False, steps // 2),
@@ -76,6 +80,7 @@ def bench_env(novelty, env, size, steps: int = 20_000, repeats: int = 3, chunk: 
     minigrid_rate, fast_rate = float(np.median(rates["minigrid"])), float(np.median(rates["fast"]))
     per_call = {name: spent[name] / steps * 1e6 for name in spent}
     return {"novelty": novelty, "env": env, "size": size, "steps": steps, "repeats": repeats,
+            "actions": "numpy int64" if numpy_actions else "python int",
             "minigrid_steps_per_s": minigrid_rate, "fast_steps_per_s": fast_rate,
             "steps_per_s_ratio": fast_rate / minigrid_rate,
             "per_repeat_ratios": [f / m for f, m in zip(rates["fast"], rates["minigrid"])],
@@ -84,7 +89,8 @@ def bench_env(novelty, env, size, steps: int = 20_000, repeats: int = 3, chunk: 
 
 
 def main(steps: int = 20_000, repeats: int = 3) -> list[dict]:
-    rows = [bench_env(*spec, steps=steps, repeats=repeats) for spec in ENVS]
+    rows = [bench_env(*spec, steps=steps, repeats=repeats, numpy_actions=numpy_actions)
+            for spec in ENVS for numpy_actions in (False, True)]
     print(json.dumps({"python": platform.python_version(), "machine": platform.machine(), "rows": rows}, indent=1))
     return rows
 
