@@ -40,6 +40,7 @@ site: $(STAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/otta bench novgrid
+	$(VENV)/bin/otta bench observation
 	$(VENV)/bin/otta bench runner
 	$(VENV)/bin/otta bench worldcloner
 	$(VENV)/bin/otta bench exploration

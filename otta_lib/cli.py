@@ -60,13 +60,18 @@ def _bench(args) -> int:
         from otta_lib.bench.dreamer import main as bench_dreamer
 
         return bench_dreamer(out=args.out or "data/bench/dreamer.json")
+    if args.target == "observation":
+        from otta_lib.bench.observation import main as bench_observation
+
+        return bench_observation(steps=args.steps or 20_000, repeats=args.repeats or 3,
+                                 out=args.out or "data/bench/observation.json")
     if args.target == "imports":
         from otta_lib.bench.imports import main as bench_imports
 
         return bench_imports(out=args.out or "data/bench/imports.json")
     from otta_lib.bench.novgrid import main as bench_novgrid
 
-    return bench_novgrid(steps=args.steps, repeats=args.repeats, out=args.out or "data/bench/novgrid.json",
+    return bench_novgrid(steps=args.steps or 2000, repeats=args.repeats or 9, out=args.out or "data/bench/novgrid.json",
                          progress=not args.no_progress)
 
 
@@ -202,10 +207,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("envs", "list the registered gymnasium ids (NovGrid/ and NovControl/)", _envs)
     p.add_argument("--json", action="store_true", help="a JSON list instead of one id per line")
     p = command("bench", "run a benchmark and write its JSON table", _bench)
-    p.add_argument("target", choices=["novgrid", "runner", "worldcloner", "exploration", "dreamer", "imports"],
+    p.add_argument("target", choices=["novgrid", "observation", "runner", "worldcloner", "exploration", "dreamer",
+                                       "imports"],
                    help="what to time")
-    p.add_argument("--steps", type=int, default=2000, help="novgrid: env steps per timed repeat")
-    p.add_argument("--repeats", type=int, default=9, help="novgrid: timed repeats per env (the median is kept)")
+    p.add_argument("--steps", type=int, default=None,
+                   help="novgrid / observation: env steps per timed repeat (default: 2000 / 20000)")
+    p.add_argument("--repeats", type=int, default=None,
+                   help="novgrid / observation: timed repeats per env, the median is kept (default: 9 / 3)")
     p.add_argument("--out", default=None, help="the JSON file (default: data/bench/TARGET.json)")
     progress_flag(p)
     p = command("run", "run an experiment's sweep; runs with a valid finished shard are skipped, invalid ones "

@@ -39,3 +39,12 @@ def test_bench_writes_its_table(tmp_path, monkeypatch):
     result = json.loads(out.read_text())
     assert [r["id"] for r in result["rows"]] == [s.id for s in novgrid_specs()[:2]]
     assert all(r["bare_steps_per_s"] > 0 and r["pre_ratio"] > 0 and r["post_ratio"] > 0 for r in result["rows"])
+
+
+def test_bench_observation_writes_its_table(tmp_path):
+    out = tmp_path / "observation.json"
+    assert main(["bench", "observation", "--steps", "400", "--repeats", "1", "--out", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert {(r["novelty"], r["actions"]) for r in rows} == {(n, a) for n in ("DoorKeyChange", "LavaProof")
+                                                            for a in ("python int", "numpy int64")}
+    assert all(r["minigrid_steps_per_s"] > 0 and r["fast_steps_per_s"] > 0 and r["gen_obs_ratio"] > 0 for r in rows)

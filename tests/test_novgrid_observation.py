@@ -191,14 +191,14 @@ def test_copies_render_themselves():
         assert_same_obs(base.gen_obs(), MiniGridEnv.gen_obs(base))
 
 
-def test_switched_off_or_overridden_envs_keep_minigrids_observation(monkeypatch):
+def test_switched_off_or_overridden_envs_keep_minigrids_observation():
     class OwnObservation(type(make_base_env("Empty", 5))):
         def gen_obs_grid(self, agent_view_size=None):
             return super().gen_obs_grid(agent_view_size)
 
     assert not observation.is_installed(observation.install(OwnObservation(size=5)))
-    monkeypatch.setattr(observation, "ENABLED", False)
-    assert not observation.is_installed(make_base_env("Empty", 5))
+    plain = observation.uninstall(make_base_env("Empty", 5))
+    assert not observation.is_installed(plain) and plain.gen_obs.__func__ is MiniGridEnv.gen_obs
 
 
 # ---------------------------------------------------------------- a whole PPO run
@@ -225,7 +225,7 @@ def test_a_ppo_run_is_the_same_with_and_without_the_fast_observation(monkeypatch
     with_fast = train(spec, progress=False)
     assert len(calls) >= spec.total_steps  # the run did use it
     del calls[:]
-    monkeypatch.setattr(observation, "ENABLED", False)
+    monkeypatch.setattr(observation, "install", lambda env: env)  # make_base_env builds MiniGrid's own
     without = train(spec, progress=False)
     assert not calls
     train_rows = with_fast[~with_fast["eval"]]

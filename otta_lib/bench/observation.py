@@ -6,7 +6,7 @@ time, so that machine noise hits both alike; the median over repeats is reported
 states of one more rollout: at every step each of the two functions renders the same state once (order
 alternating). Each env is run with Python-int actions and with ``np.int64`` ones (what an SB3 vector env steps with).
 
-``python -m otta_lib.bench.observation [steps] [repeats]``
+``otta bench observation`` (writes ``data/bench/observation.json``; ``--steps``/``--repeats`` as the CLI's)
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import json
 import platform
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from minigrid.minigrid_env import MiniGridEnv
@@ -25,11 +26,9 @@ ENVS = (("DoorKeyChange", "TwoKeyDoorKey", 6), ("LavaProof", "LavaShortcutMaze",
 
 
 def _make(novelty, env, size, fast: bool, injection_step: int):
-    before, observation.ENABLED = observation.ENABLED, fast
-    try:
-        made = make_novgrid_env(novelty, env, size, injection_step=injection_step)
-    finally:
-        observation.ENABLED = before
+    made = make_novgrid_env(novelty, env, size, injection_step=injection_step)
+    if not fast:
+        observation.uninstall(made.unwrapped)
     assert observation.is_installed(made.unwrapped) == fast
     return made
 
@@ -88,11 +87,24 @@ def bench_env(novelty, env, size, steps: int = 20_000, repeats: int = 3, chunk: 
             "gen_obs_ratio": per_call["minigrid"] / per_call["fast"]}
 
 
-def main(steps: int = 20_000, repeats: int = 3) -> list[dict]:
+def main(steps: int = 20_000, repeats: int = 3, out: str = "data/bench/observation.json") -> int:
+    """Bench every env with Python-int and ``np.int64`` actions; write the JSON table to ``out``; returns 0."""
+    for name, value in (("steps", steps), ("repeats", repeats)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be a positive int, got {value!r}")
     rows = [bench_env(*spec, steps=steps, repeats=repeats, numpy_actions=numpy_actions)
             for spec in ENVS for numpy_actions in (False, True)]
-    print(json.dumps({"python": platform.python_version(), "machine": platform.machine(), "rows": rows}, indent=1))
-    return rows
+    result = {"benchmark": "NovGrid env steps/s and gen_obs time per call: otta_lib.novgrid.observation against "
+                           "MiniGrid's own gen_obs, same process, same seeded random actions",
+              "statistic": "median over repeats (process CPU time)",
+              "machine": {"python": platform.python_version(), "processor": platform.processor() or platform.machine()},
+              "rows": rows}
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(out).with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result, indent=2))
+    tmp.replace(out)
+    print(json.dumps(result, indent=1))
+    return 0
 
 
 if __name__ == "__main__":

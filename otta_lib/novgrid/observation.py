@@ -25,7 +25,7 @@ plain Python lists instead of a ``Grid`` copy and numpy scalar indexing; the ima
 
 It applies only to a stock ``Grid`` and to envs that keep MiniGrid's ``gen_obs`` and ``gen_obs_grid``;
 :func:`install` leaves other envs alone and :func:`fast_gen_obs` falls back to MiniGrid's code for a grid of
-another class. Set :data:`ENABLED` to ``False`` before building envs to build them without it.
+another class. :func:`uninstall` gives an env MiniGrid's own code back (the benchmark's baseline).
 """
 
 from __future__ import annotations
@@ -38,9 +38,6 @@ import numpy as np
 from minigrid.core.constants import OBJECT_TO_IDX
 from minigrid.core.grid import Grid
 from minigrid.minigrid_env import MiniGridEnv
-
-#: Whether :func:`install` (called by :func:`otta_lib.novgrid.make_base_env`) installs the fast observation.
-ENABLED = True
 
 _EMPTY = (OBJECT_TO_IDX["empty"], 0, 0)  # Grid.encode's code for a seen empty cell
 _UNSEEN = (0, 0, 0)  # Grid.encode leaves unseen cells at zero
@@ -141,9 +138,16 @@ def supports(env) -> bool:
 
 
 def install(env: MiniGridEnv) -> MiniGridEnv:
-    """Make ``env.gen_obs`` the fast observation (when :data:`ENABLED` and :func:`supports` it); returns ``env``."""
-    if ENABLED and supports(env):
+    """Make ``env.gen_obs`` the fast observation (where :func:`supports` it); returns ``env``."""
+    if supports(env):
         env.gen_obs = FastObservation(env)
+    return env
+
+
+def uninstall(env: MiniGridEnv) -> MiniGridEnv:
+    """Give ``env`` MiniGrid's own ``gen_obs`` back; returns ``env``."""
+    if is_installed(env):
+        del env.gen_obs
     return env
 
 
