@@ -22,7 +22,7 @@ TARGET_RATIO = 0.95
 _NEVER = 10**12
 
 
-def _cpu_seconds(env, actions: np.ndarray) -> float:
+def cpu_seconds(env, actions: np.ndarray) -> float:
     """Process CPU time to play ``actions``, resetting episodes as they end (so reset cost counts)."""
     start = time.process_time()
     for action in actions:
@@ -52,7 +52,7 @@ def bench_spec(spec, steps: int, repeats: int, seed: int = 0, chunk: int = 100) 
         elapsed = dict.fromkeys(names, 0.0)
         for c, start in enumerate(range(0, steps, chunk)):
             for name in names[c % 3:] + names[:c % 3]:
-                elapsed[name] += _cpu_seconds(variants[name], actions[start:start + chunk])
+                elapsed[name] += cpu_seconds(variants[name], actions[start:start + chunk])
         for name in names:
             rates[name].append(steps / elapsed[name])
     bare = np.array(rates["bare"])
@@ -67,7 +67,7 @@ def _peak_memory_mib(spec, steps: int) -> float:
     tracemalloc.start()
     env = make_novgrid_env(spec.novelty, spec.env, spec.size, injection_episode=0)
     env.reset(seed=0)
-    _cpu_seconds(env, np.zeros(steps, dtype=int) + 2)
+    cpu_seconds(env, np.zeros(steps, dtype=int) + 2)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     return peak / 2**20

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 from minigrid.minigrid_env import MiniGridEnv
 
+from otta_lib.bench.novgrid import cpu_seconds
 from otta_lib.novgrid import make_novgrid_env, observation
 
 ENVS = (("DoorKeyChange", "TwoKeyDoorKey", 6), ("LavaProof", "LavaShortcutMaze", 6))
@@ -31,15 +32,6 @@ def _make(novelty, env, size, fast: bool, injection_step: int):
         observation.uninstall(made.unwrapped)
     assert observation.is_installed(made.unwrapped) == fast
     return made
-
-
-def _cpu_seconds(env, actions) -> float:
-    start = time.process_time()
-    for action in actions:
-        _, _, terminated, truncated, _ = env.step(action)
-        if terminated or truncated:
-            env.reset()
-    return time.process_time() - start
 
 
 def bench_env(novelty, env, size, steps: int = 20_000, repeats: int = 3, chunk: int = 1000, seed: int = 0,
@@ -57,7 +49,7 @@ def bench_env(novelty, env, size, steps: int = 20_000, repeats: int = 3, chunk: 
         elapsed = dict.fromkeys(variants, 0.0)
         for c, start in enumerate(range(0, steps, chunk)):
             for name in (("minigrid", "fast") if c % 2 == 0 else ("fast", "minigrid")):
-                elapsed[name] += _cpu_seconds(variants[name], actions[start:start + chunk])
+                elapsed[name] += cpu_seconds(variants[name], actions[start:start + chunk])
         for name in variants:
             rates[name].append(steps / elapsed[name])
 
