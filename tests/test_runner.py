@@ -25,6 +25,18 @@ def test_same_spec_same_table(smoke_table):
     pd.testing.assert_frame_equal(smoke_table.drop(columns="wall_s"), again.drop(columns="wall_s"))
 
 
+def test_same_spec_same_table_where_the_table_shows_what_the_agent_does():
+    """The DoorKeyChange smoke table is the same whatever the agent does (every episode is truncated at 50 steps
+    with return 0). On LavaProof an episode ends where the agent walks into the lava or the goal, so any change
+    of behaviour shows in the table: same seed, same table; another seed, another table."""
+    spec = replace(SMOKE, novelty="LavaProof", env="LavaShortcutMaze", seed=3)
+    first, again = train(spec, progress=False), train(spec, progress=False)
+    assert first[~first["eval"]]["length"].nunique() > 5
+    pd.testing.assert_frame_equal(first.drop(columns="wall_s"), again.drop(columns="wall_s"), check_exact=True)
+    other = train(replace(spec, seed=4), progress=False)
+    assert first["length"].tolist() != other["length"].tolist()
+
+
 def test_table_has_the_schema_and_both_phases(smoke_table):
     storage.validate_table(smoke_table, "smoke")
     train_rows = smoke_table[~smoke_table["eval"]]
