@@ -142,9 +142,11 @@ class NoveltyInjection(gym.Wrapper):
     def step(self, action):
         if self._step_links is None:
             raise gym.error.ResetNeeded("call reset() before step()")
+        # MiniGrid and the rules compare actions with plain ints: a numpy integer == an IntEnum costs microseconds
+        # each time, and SB3's vector envs step with numpy integers.
+        action = int(action)
         if self._step_links:
-            # Rules compare actions with plain ints: a numpy integer == an IntEnum costs microseconds each time.
-            obs, reward, terminated, truncated, info = self._step_link(0, int(action))
+            obs, reward, terminated, truncated, info = self._step_link(0, action)
         else:
             obs, reward, terminated, truncated, info = self.env.step(action)
         if not self._external:
