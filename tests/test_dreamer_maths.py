@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from otta_lib.agents.dreamer.maths import (ReturnNormalizer, TwoHot, categorical_kl, kl_loss, lambda_returns,
-                                           sample_onehot, symexp, symlog, unimix_logprobs)
+                                           sample_onehot, sample_onehot_index, symexp, symlog,
+                                           unimix_logprobs)
 
 
 def test_symlog_symexp_inverse_and_values():
@@ -43,6 +44,19 @@ def test_straight_through_sample_is_onehot_with_prob_gradient():
     assert torch.allclose(sample.detach(), sample.detach().round(), atol=1e-6)
     (sample * torch.arange(4.0)).sum().backward()
     assert logits.grad is not None and logits.grad.abs().sum() > 0
+
+
+def test_onehot_samples_follow_the_probabilities_and_never_draw_a_zero_probability_class():
+    probs = torch.tensor([0.5, 0.0, 0.2, 0.3, 0.0])
+    logp = torch.log(probs).expand(200_000, 5)
+    sample, index = sample_onehot_index(logp, torch.Generator().manual_seed(0))
+    assert torch.equal(sample.argmax(-1, keepdim=True), index)
+    counts = torch.bincount(index.flatten(), minlength=5).double()
+    assert counts[1] == 0 and counts[4] == 0
+    # 200k draws: each frequency's standard error is below 0.0012, so 0.005 is over 4 of them.
+    torch.testing.assert_close(counts / counts.sum(), probs.double(), atol=5e-3, rtol=0)
+    again = sample_onehot_index(logp, torch.Generator().manual_seed(0))[1]
+    assert torch.equal(index, again)
 
 
 def test_kl_free_bits_and_balance():

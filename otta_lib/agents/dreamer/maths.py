@@ -60,7 +60,7 @@ def unimix_logprobs(logits: torch.Tensor, unimix: float) -> torch.Tensor:
 
 def sample_onehot(logprobs: torch.Tensor, generator: torch.Generator | None,
                   straight_through: bool = True) -> torch.Tensor:
-    """A one-hot sample per row (Gumbel-max); with ``straight_through`` gradients flow as through the probs
+    """A one-hot sample per row (inverse CDF); with ``straight_through`` gradients flow as through the probs
     (V2 §2.1, Bengio et al. 2013: sample + probs - sg(probs))."""
     return sample_onehot_index(logprobs, generator, straight_through)[0]
 
@@ -69,11 +69,18 @@ def sample_onehot_index(logprobs: torch.Tensor, generator: torch.Generator | Non
                         straight_through: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
     """:func:`sample_onehot` and the sampled class of each row, (..., 1) int64.
 
+    Sampling is by inverse CDF: one uniform per row, found by binary search in the running sum of the probs,
+    class ``k`` owning ``[c_{k-1}, c_k)`` so that a class of probability 0 is never drawn. Gumbel-max (one
+    uniform and two logs per class, then an argmax) draws from the same distribution at about 4x the cost at
+    32 x 32 latents, where sampling was a tenth of an update.
+
     Where no graph is recorded (acting, REINFORCE imagination) the straight-through term is skipped: its value
     is zero, it would only cost three passes over the probabilities (and round the one to 1 ± 1 ulp).
     """
-    uniform = torch.rand(logprobs.shape, generator=generator).clamp_(1e-20, 1.0)
-    index = (logprobs.detach() - torch.log(-torch.log(uniform))).argmax(-1, keepdim=True)
+    classes = logprobs.shape[-1]
+    cumulative = logprobs.detach().exp().cumsum(-1)
+    uniform = torch.rand((*logprobs.shape[:-1], 1), generator=generator) * cumulative[..., -1:]
+    index = torch.searchsorted(cumulative, uniform, right=True).clamp_(max=classes - 1)
     onehot = torch.zeros_like(logprobs).scatter_(-1, index, 1.0)
     if not straight_through or not (torch.is_grad_enabled() and logprobs.requires_grad):
         return onehot, index

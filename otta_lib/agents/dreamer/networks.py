@@ -65,29 +65,34 @@ def onehot_index(z: torch.Tensor, classes: int) -> torch.Tensor:
 class _OneHotLinear(torch.autograd.Function):
     """``cat(dense, onehot) @ weight.T`` (or ``cat(onehot, dense)`` with ``onehot_first``) for 2-D inputs whose
     one-hot part is given by its column ``index`` (N, S): the one-hot product is a sum of S weight columns per
-    row (``embedding_bag``). Backward is the ordinary Linear's: gradients to the dense part, to the one-hot
-    (for straight-through / dynamics backprop) and to the weight, by dense matmuls."""
+    row (``embedding_bag``). Backward gives the ordinary Linear's gradients: to the dense part and to the
+    one-hot (for straight-through / dynamics backprop) by dense matmuls, and to the weight's one-hot columns by
+    adding each row's output gradient into the S columns it selected (``index_add_``, once per latent), which
+    is 1.3-2.4x faster than ``dy.T @ onehot`` at size XS."""
 
     @staticmethod
     def forward(ctx, dense, onehot, index, weight, onehot_first):
         n_hot = onehot.shape[-1]
         w_hot, w_dense = ((weight[:, :n_hot], weight[:, n_hot:]) if onehot_first
                           else (weight[:, dense.shape[-1]:], weight[:, :dense.shape[-1]]))
-        ctx.save_for_backward(dense, onehot, weight)
-        ctx.onehot_first = onehot_first
+        ctx.save_for_backward(dense, index, weight)
+        ctx.onehot_first, ctx.n_hot = onehot_first, n_hot
         return torch.addmm(F.embedding_bag(index, w_hot.t().contiguous(), mode="sum"), dense, w_dense.t())
 
     @staticmethod
     def backward(ctx, dy):
-        dense, onehot, weight = ctx.saved_tensors
-        n_hot, first = onehot.shape[-1], ctx.onehot_first
+        dense, index, weight = ctx.saved_tensors
+        n_hot, first = ctx.n_hot, ctx.onehot_first
         w_hot, w_dense = ((weight[:, :n_hot], weight[:, n_hot:]) if first
                           else (weight[:, dense.shape[-1]:], weight[:, :dense.shape[-1]]))
         g_dense = dy @ w_dense if ctx.needs_input_grad[0] else None
         g_hot = dy @ w_hot if ctx.needs_input_grad[1] else None
         g_w = None
         if ctx.needs_input_grad[3]:
-            parts = (dy.t() @ onehot, dy.t() @ dense)
+            g_hot_w = dy.new_zeros(n_hot, dy.shape[-1])
+            for s in range(index.shape[-1]):
+                g_hot_w.index_add_(0, index[:, s], dy)
+            parts = (g_hot_w.t(), dy.t() @ dense)
             g_w = torch.cat(parts if first else parts[::-1], -1)
         return g_dense, g_hot, None, g_w, None
 
