@@ -42,9 +42,12 @@ _WORLDCLONER = {
                   agent_kwargs={"n_steps": 128, "batch_size": 64, "n_epochs": 1}, seeds=(0,),
                   dreamer_kwargs={"preset": "smoke", "train_ratio": 8.0}),
     # DoorKey-6x6 needs about 500k steps for PPO to converge (the NovGrid study); the lava maze is a fixed layout.
+    # LavaHurts: PPO learns the lava path in under 30k steps (3-seed pilot: last-100 return 0.992-0.993 at 30k);
+    # after 300k on it, none of the five first small runs recovered in 300k post-novelty steps (return 0), and
+    # in a 30k + 500k pilot 2 of 3 seeds found the long path (after ~100k and ~250k), one did not.
     "small": dict(sizes={"DoorKeyChange": 6, "LavaProof": 6, "LavaHurts": 6},
                   budgets={"DoorKeyChange": (500_000, 300_000), "LavaProof": (300_000, 300_000),
-                           "LavaHurts": (300_000, 300_000)},
+                           "LavaHurts": (30_000, 500_000)},
                   n_envs=3, eval_every=20_000, eval_episodes=5, max_episode_steps=None,
                   agent_kwargs={"n_steps": 512}, seeds=(0, 1, 2, 3, 4), dreamer_kwargs={"preset": "small"}),
     # The thesis injects after 50k episodes on 8x8 grids with 3 runs; the runner injects by env steps.
