@@ -56,6 +56,7 @@ __all__ = [
     "performance_profile",
     "iqm_curve",
     "converged_runs",
+    "censor_unadapted",
     "conditioning_label",
     "score_matrix",
     "rate",
@@ -383,6 +384,38 @@ def converged_runs(per_run: pd.DataFrame, on: str | Sequence[str] = "source") ->
                              f"(e.g. {values[~ok].iloc[0]!r})")
         keep &= values.astype(bool).to_numpy()
     return per_run[keep].copy()
+
+
+def censor_unadapted(per_run: pd.DataFrame, value: str, task: str = "novelty") -> pd.DataFrame:
+    """A copy of a per-run table in which every run that converged on the first task but never on the second
+    gets, on the efficiency ``value``, a score worse than every run of its task that re-converged.
+
+    The thesis compares adaptive (and update) efficiency over runs that converged on both tasks, which drops
+    exactly the runs that failed to adapt: an agent that never re-converges within the budget leaves nothing to
+    compare and its claim looks untestable although the data answer it. Censored at the budget instead (the
+    runs that never re-converged took longer than the budget, so longer than any that did), the comparison runs
+    over the runs that converged on the first task, and a probability of improvement counts such a run as
+    slower than every run that re-converged and tied with every other one that did not. Only the ranks matter
+    there, so the censored score is the task's largest finite ``value`` plus 1 (1 where none is finite). Use it
+    with ``on="source"``; ``value`` must be a lower-is-better metric of :data:`HIGHER_IS_BETTER`. A run whose
+    ``value`` is ``nan`` for another reason (it re-converged but the metric is undefined, as on a shortcut
+    novelty) is left as it is.
+    """
+    if value not in HIGHER_IS_BETTER or HIGHER_IS_BETTER[value]:
+        allowed = sorted(k for k, up in HIGHER_IS_BETTER.items() if not up)
+        raise ValueError(f"censor_unadapted censors a lower-is-better efficiency; got {value!r}, allowed: {allowed}")
+    for col in (value, task, *_CONVERGED_COLUMNS.values()):
+        if col not in per_run.columns:
+            raise ValueError(f"per-run table has no column {col!r}")
+    source, target = (converged_runs(per_run, on).index for on in ("source", "target"))
+    failed = per_run.index.isin(source) & ~per_run.index.isin(target)
+    out = per_run.copy()
+    out[value] = out[value].astype(float)
+    for _, rows in out.groupby(task, sort=False):
+        finite = rows[value][np.isfinite(rows[value])]
+        worst = float(finite.max()) + 1.0 if len(finite) else 1.0
+        out.loc[rows.index[failed[out.index.get_indexer(rows.index)]], value] = worst
+    return out
 
 
 def score_matrix(

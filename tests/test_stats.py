@@ -156,6 +156,34 @@ def test_converged_runs_filter():
         S.converged_runs(per_run, on="both")
 
 
+def test_censor_unadapted_ranks_a_run_that_never_readapted_below_every_run_that_did():
+    # Task A: the method never re-converges (seeds 0-2), the baseline does in 3 of 4 runs (seed 3 never does);
+    # seed 4 of the method never converged on the source and stays out. Task B: a shortcut, NaN everywhere.
+    per_run = pd.DataFrame(dict(
+        agent=["wc"] * 4 + ["ppo"] * 4 + ["wc", "ppo"], novelty=["A"] * 8 + ["B", "B"],
+        seed=[0, 1, 2, 4, 0, 1, 2, 3, 0, 0],
+        converged_source=[True, True, True, False, True, True, True, True, True, True],
+        converged_target=[False, False, False, False, True, True, True, False, True, True],
+        adaptive_efficiency=[np.nan] * 4 + [100.0, 300.0, 200.0, np.nan, np.nan, np.nan]))
+    out = S.censor_unadapted(per_run, "adaptive_efficiency")
+    assert list(out["adaptive_efficiency"].iloc[:3]) == [301.0] * 3 and out["adaptive_efficiency"].iloc[7] == 301.0
+    assert np.isnan(out["adaptive_efficiency"].iloc[3])           # not converged on the source: not censored
+    assert out["adaptive_efficiency"].iloc[4:7].tolist() == [100.0, 300.0, 200.0]
+    assert out["adaptive_efficiency"].iloc[8:].isna().all()       # re-converged, metric undefined: left alone
+    assert np.isnan(per_run["adaptive_efficiency"].iloc[0])       # a copy: the input is untouched
+    poi = S.probability_of_improvement_over(out, "adaptive_efficiency", baseline="ppo", on="source", reps=REPS)
+    a = poi[poi["novelty"] == "A"].iloc[0]
+    # every (wc, ppo) pair: wc loses to the 3 re-converged ppo runs and ties the one that did not
+    assert a["estimate"] == pytest.approx((3 * 0.5) / 12) and (a["n_x"], a["n_y"]) == (3, 4)
+    # the thesis's both-tasks filter leaves no method run to compare
+    both = S.probability_of_improvement_over(per_run, "adaptive_efficiency", baseline="ppo", on="thesis", reps=REPS)
+    assert both[both["novelty"] == "A"].iloc[0]["n_x"] == 0
+    with pytest.raises(ValueError, match="lower-is-better.*'transfer_auc'"):
+        S.censor_unadapted(per_run.assign(transfer_auc=1.0), "transfer_auc")
+    with pytest.raises(ValueError, match="'converged_target'"):
+        S.censor_unadapted(per_run.drop(columns="converged_target"), "adaptive_efficiency")
+
+
 def test_score_matrix():
     per_run = pd.DataFrame(dict(agent=["ppo", "ppo", "ppo", "dreamer"], novelty=["A", "B", "A", "A"],
                                 seed=[0, 0, 1, 0], ae=[1.0, 2.0, 3.0, 4.0]))
