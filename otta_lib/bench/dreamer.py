@@ -4,9 +4,9 @@ Two model sizes, each on two tasks:
 
 * the ``small`` preset (one torch thread, as a sweep runs it) and an *XS-equivalent* DreamerV3 (Table B.1 XS:
   GRU 256, 32×32 latents, 1×256 MLPs, CNN multiplier 24; batch 16×64, horizon 15; two torch threads) -- the
-  size of sheeprl 0.8.4's ``dreamer_v3_XS`` (3.16M parameters), whose DreamerV3 does ~0.68 gradient steps/s
-  on a discrete dummy env on this machine (fp32, 2 threads; the issue's target is ≥ 2x that);
-* a discrete toy env with 64×64×3 uint8 frames (sheeprl's dummy env is pixels too) -- or, for the ``small``
+  size of sheeprl 0.8.4's ``dreamer_v3_XS`` (3.16M parameters);
+* a discrete toy env with a 16-d float vector observation (``vector_dummy``; a 64×64×3 uint8 frame variant,
+  ``pixels_dummy``, is there too) -- or, for the ``small``
   preset, NovGrid DoorKey-6 with the flattened 7×7×3 view, the chapter-6 observation -- and dm_control cartpole
   swing-up with its state observation (continuous actions).
 
@@ -19,7 +19,9 @@ network passes). Peak RSS is the process's maximum resident set (``resource.getr
 of all the configurations measured before it.
 
 On a machine shared with other jobs, two torch threads are far slower than one (OpenMP threads wait on each
-other when either is descheduled): compare the XS rows at two threads with sheeprl only on an idle machine.
+other when either is descheduled), and the same update has taken 1.2 and 2.9 CPU-s on this machine an hour
+apart. So these numbers are never compared with another implementation's published rate: sheeprl runs side by
+side with ours, in the same session, in ``make bench-peers`` (:mod:`otta_lib.bench.dreamer_peers`).
 """
 
 from __future__ import annotations
@@ -34,9 +36,6 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch
-
-SHEEPRL_XS_UPDATES_PER_S = 0.68
-TARGET_RATIO = 2.0
 
 
 class RandomDummy(gym.Env):
@@ -153,8 +152,6 @@ def measure(size: str, task: str, updates: int = 10, prefill: int = 2048, thread
            "s_per_full_update": rates["full"]["s_per_update"],
            "replay_sampling_share_of_update": rates["full"]["sampling_share"],
            "peak_rss_mib_so_far": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
-    if size == "xs":
-        row["ratio_to_sheeprl_xs"] = row["full_updates_per_s"] / SHEEPRL_XS_UPDATES_PER_S
     return row
 
 
@@ -182,8 +179,7 @@ def main(out: str = "data/bench/dreamer.json", size: str = "small", updates: int
     except OSError:
         load = None
     result = {"benchmark": "Dreamer (V3 code) CPU throughput: world-model and full updates/s, sampling share",
-              "reference": {"sheeprl_dreamer_v3_XS_updates_per_s": SHEEPRL_XS_UPDATES_PER_S,
-                            "target_ratio": TARGET_RATIO},
+              "peers": "sheeprl side by side: make bench-peers -> data/bench/dreamer_peers.json",
               "machine": {"python": platform.python_version(), "torch": torch.__version__,
                           "processor": platform.processor() or platform.machine()},
               "timer": "wall clock", "load_average_at_end": load, "cpus": os.cpu_count(), "updates_timed": updates, "rows": rows,
@@ -192,10 +188,5 @@ def main(out: str = "data/bench/dreamer.json", size: str = "small", updates: int
     tmp = Path(out).with_suffix(".json.tmp")
     tmp.write_text(json.dumps(result, indent=2))
     tmp.replace(out)
-    for r in rows:
-        if "ratio_to_sheeprl_xs" in r:
-            flag = "ok" if r["ratio_to_sheeprl_xs"] >= TARGET_RATIO else "BELOW TARGET"
-            print(f"XS on {r['task']} ({r['threads']} threads): {r['ratio_to_sheeprl_xs']:.2f}x sheeprl's {SHEEPRL_XS_UPDATES_PER_S}/s "
-                  f"(target >= {TARGET_RATIO}x) {flag}")
-    print(f"written to {out}")
+    print(f"written to {out}; against sheeprl, measured side by side: make bench-peers")
     return 0
