@@ -41,6 +41,29 @@ def test_bad_worldcloner_settings_in_a_spec_are_refused():
         smoke_spec(eta=0.6)
 
 
+def test_the_imagination_ablation_adapts_on_real_data_only():
+    spec = replace(smoke_spec(), agent="worldcloner-real")
+    assert spec.agent_config().worldcloner.mix_ratio == 1.0
+    assert spec.agent_config().worldcloner.imagined_columns(spec.n_envs) == 0
+    with pytest.raises(ValueError, match="worldcloner-real adapts on real data only.*mix_ratio=0.6"):
+        replace(smoke_spec(mix_ratio=0.6), agent="worldcloner-real")
+    with pytest.raises(ValueError, match="unknown worldcloner-real hyper-parameters \\['eta'\\]"):
+        replace(smoke_spec(), agent="worldcloner-real", agent_kwargs={**SMOKE_KW, "eta": 0.6})
+
+
+@pytest.mark.parametrize("scale", ["smoke", "small", "paper"])
+def test_chapter_6_runs_the_ablation_on_lavahurts_at_small_only_with_worldcloners_budgets(scale):
+    specs = sweep("worldcloner", scale)
+    ablation = [s for s in specs if s.agent == "worldcloner-real"]
+    if scale != "small":
+        assert ablation == []
+        return
+    method = {s.seed: s for s in specs if s.agent == "worldcloner" and s.novelty == "LavaHurts"}
+    assert {s.novelty for s in ablation} == {"LavaHurts"} and {s.seed for s in ablation} == set(method)
+    for s in ablation:  # the same run as WorldCloner's but for the agent
+        assert replace(s, agent="worldcloner") == method[s.seed]
+
+
 def _model(spec):
     venv, model, monitor = make_worldcloner(spec, spec.agent_config().ppo, spec.agent_config().worldcloner, {"max_steps": 30})
     return venv, model, monitor

@@ -57,18 +57,28 @@ _WORLDCLONER = {
                   agent_kwargs={}, seeds=(0, 1, 2), dreamer_kwargs={"preset": "paper", "domain": "atari"}),
 }
 WORLDCLONER_AGENTS = ("worldcloner", "ppo", "dreamerv2")
+# The imagination ablation (WorldCloner adapting on real data only) where WorldCloner did not recover at small:
+# on LavaHurts all five WorldCloner runs stayed at return 0 for 500k post-novelty steps while PPO recovered in 4.
+IMAGINATION_ABLATION = ("worldcloner-real", "LavaHurts")
 
 
 def worldcloner_sweep(scale: str) -> list[RunSpec]:
-    """Chapter 6's study: WorldCloner, PPO and DreamerV2 through DoorKeyChange, LavaProof and LavaHurts."""
+    """Chapter 6's study: WorldCloner, PPO and DreamerV2 through DoorKeyChange, LavaProof and LavaHurts.
+
+    At ``small`` it adds the imagination ablation :data:`IMAGINATION_ABLATION` on LavaHurts."""
     preset = dict(_WORLDCLONER[scale])
     sizes, seeds = preset.pop("sizes"), preset.pop("seeds")
     budgets = preset.pop("budgets")  # novelty -> (steps before, steps after the injection)
     ppo_kwargs, own_kwargs = preset.pop("agent_kwargs"), {"dreamerv2": preset.pop("dreamer_kwargs")}
+
+    def agents(novelty):
+        ablation = scale == "small" and novelty == IMAGINATION_ABLATION[1]
+        return WORLDCLONER_AGENTS + ((IMAGINATION_ABLATION[0],) if ablation else ())
+
     return [RunSpec(experiment="worldcloner", novelty=novelty, size=size, agent=agent, seed=seed, scale=scale,
                     pre_steps=budgets[novelty][0], post_steps=budgets[novelty][1],
                     agent_kwargs=own_kwargs.get(agent, ppo_kwargs), **preset)
-            for novelty, size in sizes.items() for agent in WORLDCLONER_AGENTS for seed in seeds]
+            for novelty, size in sizes.items() for agent in agents(novelty) for seed in seeds]
 
 
 # Chapter 4: the eleven agents (PPO and ten exploration methods) through five novelties. ``paper`` is the appendix

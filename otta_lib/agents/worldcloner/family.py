@@ -1,4 +1,9 @@
-"""The WorldCloner family for the runner: PPO with WorldCloner's rule model, detector and imagination (Ch. 6)."""
+"""The WorldCloner family for the runner: PPO with WorldCloner's rule model, detector and imagination (Ch. 6).
+
+Two agents: ``worldcloner`` (the method, η = 0.6 real data after a detection) and ``worldcloner-real``, its
+imagination ablation: the same agent adapting on real data only (η = 1), so that a comparison of the two isolates
+what the imagined rollouts do.
+"""
 
 from __future__ import annotations
 
@@ -19,6 +24,9 @@ class WorldClonerAgentConfig:
     worldcloner: object  # a WorldClonerConfig
 
 
+REAL_DATA_ONLY = "worldcloner-real"  # the imagination ablation: adapts with mix_ratio 1 (no imagined columns)
+
+
 def make_config(spec) -> WorldClonerAgentConfig:
     from otta_lib.agents.worldcloner.agent import WorldClonerConfig
 
@@ -28,8 +36,14 @@ def make_config(spec) -> WorldClonerAgentConfig:
     unknown = set(agent_kwargs) - ppo - own
     if unknown:
         raise ValueError(f"unknown {agent} hyper-parameters {sorted(unknown)}; allowed: {sorted(ppo | own)}")
+    own_kwargs = {k: v for k, v in agent_kwargs.items() if k in own}
+    if agent == REAL_DATA_ONLY:
+        if own_kwargs.get("mix_ratio", 1.0) != 1.0:
+            raise ValueError(f"{agent} adapts on real data only (mix_ratio 1); got mix_ratio="
+                             f"{own_kwargs['mix_ratio']!r}: use agent 'worldcloner' for another mix")
+        own_kwargs["mix_ratio"] = 1.0
     return WorldClonerAgentConfig(PPOConfig.from_dict({k: v for k, v in agent_kwargs.items() if k in ppo}),
-                                  WorldClonerConfig(**{k: v for k, v in agent_kwargs.items() if k in own}))
+                                  WorldClonerConfig(**own_kwargs))
 
 
 def check(spec) -> None:
