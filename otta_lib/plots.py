@@ -49,6 +49,7 @@ AGENT_STYLES: dict[str, tuple[str, str]] = {
     "rise": ("#44AA99", "h"),
     "revd": ("#7F7F7F", "p"),
     "worldcloner": ("#332288", "*"),
+    "worldcloner-real": ("#88CCEE", "x"),   # chapter 6's imagination ablation
     "dreamerv2": ("#AA4499", "d"),
     "dreamerv3": ("#B8860B", "H"),
 }

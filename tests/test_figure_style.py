@@ -23,12 +23,13 @@ def test_every_agent_has_its_own_colour_and_marker():
     markers = [m for _, m in plots.AGENT_STYLES.values()] + [plots.OUTSIDE_AGENT[1]]
     assert len(set(colours)) == len(colours) >= 12
     assert len(set(markers)) == len(markers)
-    for name in (*METHODS, "worldcloner", "dreamerv2", "dreamerv3"):
+    for name in (*METHODS, "worldcloner", "worldcloner-real", "dreamerv2", "dreamerv3"):
         assert name in plots.AGENT_STYLES
 
 
 @pytest.mark.parametrize("label, key", [("None (PPO)", "ppo"), ("PPO (5 runs)", "ppo"), ("PPO, IQM of 5 runs", "ppo"),
                                         ("NoisyNets (5)", "noisynets"), ("WorldCloner (IQM of 3)", "worldcloner"),
+                                        ("WorldCloner-real (no imagination)", "worldcloner-real"),
                                         ("DreamerV3", "dreamerv3"), ("a2c_agent (3 runs)", None), ("resilience", None)])
 def test_a_label_names_its_agent(label, key):
     assert plots.agent_key(label) == key
