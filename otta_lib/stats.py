@@ -407,14 +407,12 @@ def censor_unadapted(per_run: pd.DataFrame, value: str, task: str = "novelty") -
     for col in (value, task, *_CONVERGED_COLUMNS.values()):
         if col not in per_run.columns:
             raise ValueError(f"per-run table has no column {col!r}")
-    source, target = (converged_runs(per_run, on).index for on in ("source", "target"))
-    failed = per_run.index.isin(source) & ~per_run.index.isin(target)
+    converged_runs(per_run, on=("source", "target"))  # both convergence columns must be boolean
+    failed = (per_run["converged_source"].astype(bool) & ~per_run["converged_target"].astype(bool)).to_numpy()
     out = per_run.copy()
     out[value] = out[value].astype(float)
-    for _, rows in out.groupby(task, sort=False):
-        finite = rows[value][np.isfinite(rows[value])]
-        worst = float(finite.max()) + 1.0 if len(finite) else 1.0
-        out.loc[rows.index[failed[out.index.get_indexer(rows.index)]], value] = worst
+    worst = (out.groupby(task, sort=False)[value].transform("max") + 1.0).fillna(1.0)
+    out.loc[failed, value] = worst[failed]
     return out
 
 
