@@ -115,6 +115,34 @@ def test_a_killed_run_resumes_from_its_checkpoint_to_the_same_table(tmp_path, mo
     pd.testing.assert_frame_equal(resumed, whole, check_exact=True)
 
 
+def test_a_resumed_runs_manifest_counts_the_wall_clock_before_the_kill(tmp_path, monkeypatch):
+    from otta_lib.experiments import recording, runner
+
+    spec = tiny(novelty="LavaProof")
+    monkeypatch.setattr(runner, "checkpoint_every", lambda spec: 200)
+    step = recording.EpisodeRecorder.step
+
+    def dies_at_450(self, env_step, *args, **kwargs):
+        step(self, env_step, *args, **kwargs)
+        if env_step >= 450:
+            raise Killed
+    monkeypatch.setattr(recording.EpisodeRecorder, "step", dies_at_450)
+    table, manifest = runner.execute(spec, progress=False, checkpoint_dir=tmp_path)
+    assert table is None and manifest["status"] == "failed"  # the kill, recorded as a failure
+    monkeypatch.setattr(recording.EpisodeRecorder, "step", step)
+    table, manifest = runner.execute(spec, progress=False, checkpoint_dir=tmp_path)
+    before = manifest["wall_s_before_resume"]
+    assert before > 0 and table.loc[table["env_step"] <= 400, "wall_s"].max() <= before
+    assert manifest["wall_s"] >= table["wall_s"].max() > before
+
+
+def test_an_uninterrupted_runs_manifest_has_no_resume_entry(tmp_path):
+    from otta_lib.experiments import runner
+
+    table, manifest = runner.execute(tiny(), progress=False, checkpoint_dir=tmp_path)
+    assert "wall_s_before_resume" not in manifest and manifest["wall_s"] >= table["wall_s"].max()
+
+
 def test_a_finished_run_leaves_no_checkpoint_and_removes_only_its_own(tmp_path, monkeypatch):
     from otta_lib.experiments import runner
 

@@ -123,4 +123,7 @@ class EpisodeRecorder:
             table[column] = value
         table = table.astype({c: t for c, t in storage.COLUMNS.items() if t != "object"})
         table = table.astype({c: "int64" for c in extra})
-        return table[list(storage.COLUMNS) + extra]
+        table = table[list(storage.COLUMNS) + extra]
+        if self._elapsed_before:  # resumed: the manifest's wall clock must count the part before the resume too
+            table.attrs["wall_s_before_resume"] = self._elapsed_before
+        return table

@@ -69,8 +69,8 @@ def execute(spec: RunSpec, progress: bool = True, checkpoint_dir=None) -> tuple[
     except Exception:  # noqa: BLE001 -- recorded, reported by the sweep
         return None, {**manifest, "status": "failed", "wall_s": time.perf_counter() - start,
                       "traceback": traceback.format_exc()}
-    return table, {**manifest, **table.attrs, "status": "finished", "wall_s": time.perf_counter() - start,
-                   "episodes": int(len(table))}
+    wall_s = table.attrs.get("wall_s_before_resume", 0.0) + time.perf_counter() - start  # the whole run's
+    return table, {**manifest, **table.attrs, "status": "finished", "wall_s": wall_s, "episodes": int(len(table))}
 
 
 def run(spec: RunSpec, out_dir, progress: bool = True) -> str:
