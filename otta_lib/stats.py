@@ -642,7 +642,8 @@ def shortcut_discovery_rate(
     for key in keys:
         g = _in_group(kept, by, key)
         r = rate(g["shortcut_discovered"].tolist(), confidence=confidence, min_runs=min_runs)
-        found = g[g["shortcut_discovered"].map(lambda v: v is True or v is np.True_)]
+        # a boolean array, not a Series: an empty group's empty object Series would select columns, not rows
+        found = g[g["shortcut_discovered"].map(lambda v: v is True or v is np.True_).to_numpy(dtype=bool)]
         steps = found["steps_to_shortcut"].to_numpy(dtype=float)
         steps = steps[~np.isnan(steps)]
         if len(steps):

@@ -333,6 +333,19 @@ def test_shortcut_discovery_rate_reads_source_converged_runs():
         S.shortcut_discovery_rate(per_run.drop(columns="shortcut_discovered"))
 
 
+def test_shortcut_discovery_rate_of_a_group_with_no_source_converged_run_is_empty_not_an_error():
+    # DreamerV2 on LavaProof at small scale: none of its runs learned the old path, so nothing is counted
+    per_run = pd.DataFrame(dict(
+        novelty="LavaProof", agent=["ppo"] * 3 + ["dreamerv2"] * 2, seed=[0, 1, 2, 0, 1],
+        converged_source=[True, True, True, False, False], shortcut_discovered=[False, True, False, None, True],
+        steps_to_shortcut=[np.nan, 300.0, np.nan, np.nan, 900.0]))
+    got = S.shortcut_discovery_rate(per_run, reps=REPS).set_index("agent")
+    dv = got.loc["dreamerv2"]
+    assert (dv["runs"], dv["n_runs"], dv["discovered"]) == (2, 0, 0)
+    assert np.isnan(dv["estimate"]) and np.isnan(dv["steps_iqm"])
+    assert got.loc["ppo", "discovered"] == 1
+
+
 def test_adaptive_frequency_from_per_run_table():
     per_run = pd.DataFrame(dict(
         novelty=["LavaProof"] * 4 + ["DoorKeyChange"] * 4, agent="ppo", seed=list(range(4)) * 2,
