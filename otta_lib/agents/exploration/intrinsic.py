@@ -85,12 +85,12 @@ def episode_segments(dones: np.ndarray):
     return [(int(a), int(b)) for a, b in zip(starts, stops) if b > a]
 
 
-#: The β of ``beta_preset="calibrated"``, shared by every intrinsic method, for running-std-normalised rewards.
-#: PROVISIONAL: 1e-3 is the middle of the calibration grid (β · Σ r̃_int over an untrained policy's 360-step
-#: DoorKey-6x6 episode is then 0.1 to 0.7, below the task return of at most 1), not yet a sweep's result.
-#: Once ``otta run exploration-calibration --scale small`` has run, set it to
-#: ``calibration.pick_beta(calibration.calibration_table(...))`` (tests/test_exploration_calibration.py checks the
-#: two agree whenever the sweep's runs are present).
+#: The β of ``beta_preset="calibrated"``, shared by every intrinsic method, for running-std-normalised rewards:
+#: the small calibration sweep's pick (``calibration.pick_beta`` over the 36 method runs and 3 PPO runs in
+#: ``data/runs/exploration-calibration/small``: IQM source AUC 0.108 at β = 1e-4, 0.137 at 1e-3, 0.004 at 1e-2;
+#: PPO alone 0.120). β · Σ r̃_int over an untrained policy's 360-step DoorKey-6x6 episode is then 0.1 to 0.7,
+#: below the task return of at most 1. tests/test_exploration_calibration.py checks that this value is still
+#: what the rule picks from those runs.
 CALIBRATED_BETA = 1e-3
 BETA_PRESETS = ("calibrated", "thesis")
 NORMALISATIONS = ("running", "none")
