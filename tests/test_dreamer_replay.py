@@ -158,6 +158,24 @@ def test_presets_and_round_trip():
         assert DreamerConfig.from_dict(config.as_dict()) == config
 
 
+def test_v2_small_on_novgrid_takes_the_piloted_rates_and_discount_and_nothing_else_moves():
+    from otta_lib.agents.dreamer.config import V2_SMALL_ATARI
+
+    small, paper = DreamerConfig.v2("small"), DreamerConfig.v2("paper")
+    assert (small.wm_lr, small.actor_lr, small.critic_lr) == pytest.approx(
+        tuple(10 * getattr(paper, f) for f in ("wm_lr", "actor_lr", "critic_lr")))   # V2's Atari rates x10
+    assert small.gamma == 0.99 and paper.gamma == 0.999
+    assert {f: getattr(small, f) for f in V2_SMALL_ATARI} == V2_SMALL_ATARI
+    # the rest of V2's algorithm is the paper preset's; only the sizes and the schedule differ
+    schedule = ("size", "batch_size", "seq_len", "horizon", "train_ratio", "prefill", "capacity")
+    same = {f for f in small.as_dict() if f not in schedule and f not in V2_SMALL_ATARI}
+    assert {f: getattr(small, f) for f in same} == {f: getattr(paper, f) for f in same}
+    # DMC (continuous) small keeps V2's DMC column; an explicit override still wins
+    dmc_small, dmc_paper = DreamerConfig.v2("small", domain="dmc"), DreamerConfig.v2("paper", domain="dmc")
+    assert (dmc_small.wm_lr, dmc_small.gamma) == (dmc_paper.wm_lr, dmc_paper.gamma) == (3e-4, 0.99)
+    assert DreamerConfig.v2("small", gamma=0.999).gamma == 0.999
+
+
 def test_corridor_toy_has_vector_and_pixel_forms():
     assert check_spaces(Corridor(pixels=True).observation_space, gym.spaces.Discrete(2),
                         DreamerConfig.v3("smoke")) == "pixels"

@@ -75,6 +75,19 @@ SMOKE_SCHEDULE = dict(batch_size=8, seq_len=16, horizon=8, train_ratio=32.0, pre
 #: ``small``: the model and train ratio that fit an 800k-step chapter-6 run in under an hour on one core.
 SMALL_SCHEDULE = dict(batch_size=16, seq_len=32, horizon=15, train_ratio=8.0, prefill=2_000, capacity=200_000)
 
+#: DreamerV2 ``small`` on NovGrid (its Atari column, discrete actions): V2's learning rates x10 and γ = 0.99.
+#: Pilot on LavaProof's source task (LavaShortcutMaze-6x6), seed 0, train ratio 8, 200k env steps (~3.1k actor
+#: updates; data/pilots/dreamer-lavaproof-source/lr_gamma.py): with V2's Atari rates (2e-4 / 4e-5 / 1e-4) and
+#: γ = 0.999 the agent never reaches the goal (nor in the 300k source steps of a full chapter-6 run); rates x3
+#: learn to avoid the lava, not to reach the goal; rates x10 reach it in 77% of episodes at 80k-100k steps and
+#: collapse to time-outs by 140k; rates x10 with γ = 0.99 converge to the old path's 0.970 by 100k (PPO: ~50k)
+#: and stay; V2's rates with γ = 0.99 never reach the goal. Why, as far as the pilot shows: V2's rates are tuned
+#: for 1e5-1e6+ updates where a small run makes ~1e4 (smoke's rates are raised for the same reason), and γ =
+#: 0.999 was set for Atari's dense clipped rewards, while here the only reward ends the episode (a 1,000-step
+#: horizon lets a small value bias for staying alive outweigh it -- a likely reason, not shown). 0.99 is the
+#: thesis's PPO γ. DMC small (continuous) keeps V2's DMC column: it was not piloted.
+V2_SMALL_ATARI = dict(wm_lr=2e-3, actor_lr=4e-4, critic_lr=1e-3, gamma=0.99)
+
 #: The pilot behind the ``small`` preset (see :meth:`DreamerConfig.v2` / ``v3`` docstrings and bench/dreamer.py).
 SMALL_TIMING = (
     "Pilot (otta_lib/bench/dreamer.py) on this 2-core machine while it ran background sweeps (load ~7), one "
@@ -91,7 +104,8 @@ SMALL_TIMING = (
     "(data/pilots/dreamer-lavaproof-source, seed 0): V2 at ratio 8 (1.5k actor updates in 100k steps) and 32 "
     "(3.6k in 60k) and V3 at 32 never reached the goal, V2 at ratio 256 did after ~5k updates (13k steps) and "
     "collapsed again by 17k. At ratio 8 a LavaProof run makes 4.7k updates before its injection, a DoorKeyChange "
-    "run 7.8k: the small runs may not learn the source task, and the chapter says so where they do not."
+    "run 7.8k; with V2's published rates and γ the small runs did not learn LavaProof's source task, with "
+    ":data:`V2_SMALL_ATARI`'s they do (its pilot), and the chapter says so where a run does not."
 )
 
 
@@ -235,7 +249,9 @@ class DreamerConfig:
         decay 1e-6; γ 0.999 (Atari) / 0.99 (DMC); continue loss ×5 (Atari). ``paper``: App. D's model sizes and
         batch 16×50; train every 16 (Atari) / 5 (DMC) policy steps is train ratio 50 / 160; replay 2e6 steps.
         ``domain`` picks the Atari (discrete) or DMC (continuous) column; ``small`` and ``smoke`` keep V2's
-        algorithm with the sizes of the V3 presets of the same name.
+        algorithm with the sizes of the V3 presets of the same name; Atari ``small`` also takes
+        :data:`V2_SMALL_ATARI` (rates x10, γ = 0.99, from a pilot: with the published ones it never learnt
+        chapter 6's LavaProof source task).
         """
         if domain not in ("atari", "dmc"):
             raise ValueError(f"unknown DreamerV2 domain {domain!r}; choose 'atari' or 'dmc'")
@@ -252,7 +268,7 @@ class DreamerConfig:
             weight_decay=1e-6,
         )
         sizes = {"smoke": dict(size=SMOKE_SIZE, **SMOKE_SCHEDULE),
-                 "small": dict(size=SMALL_SIZE, **SMALL_SCHEDULE),
+                 "small": dict(size=SMALL_SIZE, **SMALL_SCHEDULE, **(V2_SMALL_ATARI if atari else {})),
                  "paper": dict(size=V2_ATARI_SIZE if atari else V2_DMC_SIZE, batch_size=16, seq_len=50,
                                horizon=15, train_ratio=50.0 if atari else 160.0,
                                prefill=50_000 if atari else 1_000, capacity=2_000_000)}
