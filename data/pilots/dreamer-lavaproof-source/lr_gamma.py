@@ -24,7 +24,19 @@ after ~500k) and 480k steps of its DoorKeyChange seed-0 run (`dreamerv2-DoorKeyC
 
 So the small preset takes rates x10 and γ = 0.99 for DreamerV2 on NovGrid (`config.V2_SMALL_ATARI`). One seed, one
 task: the chapter-6 sweep is the test on the others.
+
+DreamerV3 small, same task and budget (`AGENT=dreamerv3`; LR_FACTOR scales V3's 1e-4 / 3e-5 / 3e-5; γ 0.997;
+`dreamerv3-LavaProof-r8-lr*_s0.parquet`, about 930 CPU-s each), share of episodes reaching the goal:
+
+| rates | γ     | 0-20k | 40-60k | 60-80k | 80-100k | 100-120k | 140-160k | 180-200k | what it did                        |
+|------:|------:|------:|-------:|-------:|--------:|---------:|---------:|---------:|------------------------------------|
+| x1    | 0.997 |  0.02 |   0.02 |   0.01 |    0.01 |     0.00 |     0.01 |     0.02 | never learns the goal              |
+| x10   | 0.997 |  0.02 |   0.73 |   1.00 |    1.00 |     1.00 |     1.00 |     1.00 | converges to 0.966-0.969 by 60k    |
+
+V3 needs the rates but not the discount (its returns are normalised by their 5th-95th percentile range, V2's are
+not). No V3 preset uses this yet: nothing trains DreamerV3 at small scale today, and a DMC pilot should come first.
 """
+import os
 import sys
 import time
 from dataclasses import replace
@@ -34,13 +46,15 @@ from otta_lib.experiments.presets import worldcloner_sweep
 from otta_lib.experiments.runner import train
 
 steps, factor, seed, out = int(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
-published = DreamerConfig.v2("paper", "atari")  # V2's Atari rates and γ, as the small preset had them
+agent = os.environ.get("AGENT", "dreamerv2")
+# the version's published rates and γ (V2: its Atari column, as the small preset had them before the pilot)
+published = DreamerConfig.v2("paper", "atari") if agent == "dreamerv2" else DreamerConfig.v3("paper")
 spec = next(s for s in worldcloner_sweep("small")
             if s.novelty == "LavaProof" and s.agent == "dreamerv2" and s.seed == seed)
 kwargs = {**spec.agent_kwargs, "wm_lr": published.wm_lr * factor, "actor_lr": published.actor_lr * factor,
           "critic_lr": published.critic_lr * factor,
           "gamma": float(sys.argv[5]) if len(sys.argv) > 5 else published.gamma}
-spec = replace(spec, pre_steps=steps, post_steps=1, eval_every=10**9, agent_kwargs=kwargs)
+spec = replace(spec, agent=agent, pre_steps=steps, post_steps=1, eval_every=10**9, agent_kwargs=kwargs)
 start, cpu = time.perf_counter(), time.process_time()
 table = train(spec, progress=False)
 table.to_parquet(out)
