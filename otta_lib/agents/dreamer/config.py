@@ -85,7 +85,9 @@ SMALL_SCHEDULE = dict(batch_size=16, seq_len=32, horizon=15, train_ratio=8.0, pr
 #: for 1e5-1e6+ updates where a small run makes ~1e4 (smoke's rates are raised for the same reason), and γ =
 #: 0.999 was set for Atari's dense clipped rewards, while here the only reward ends the episode (a 1,000-step
 #: horizon lets a small value bias for staying alive outweigh it -- a likely reason, not shown). 0.99 is the
-#: thesis's PPO γ. DMC small (continuous) keeps V2's DMC column: it was not piloted.
+#: thesis's PPO γ. DMC small (continuous) keeps V2's DMC column: it was not piloted. Not yet understood: the first
+#: full chapter-6 run at this preset (LavaProof seed 0, 600k steps) held the old path at 0.970 until ~520k (~8.4k
+#: updates) and then collapsed to time-outs, as the rates-x10 / γ-0.999 pilot did after ~1.8k updates.
 V2_SMALL_ATARI = dict(wm_lr=2e-3, actor_lr=4e-4, critic_lr=1e-3, gamma=0.99)
 
 #: The pilot behind the ``small`` preset (see :meth:`DreamerConfig.v2` / ``v3`` docstrings and bench/dreamer.py).
