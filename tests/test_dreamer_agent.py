@@ -149,7 +149,8 @@ def _smoke(venv, steps=300):
     agent = DreamerAgent(venv, config, 0)
     agent.learn(steps, recorder)
     assert agent.env_steps >= steps and agent.updates()["world_model_updates"] > 0
-    assert np.isfinite(list(agent.last_metrics.values())).all()
+    # (the reward bias is NaN by definition on a batch without a zero-reward step, as dm_control's often are)
+    assert np.isfinite([v for k, v in agent.last_metrics.items() if k != "reward_bias_at_zero"]).all()
     return agent, recorder
 
 
@@ -212,3 +213,26 @@ def test_behaviour_split_decides_what_actor_and_critic_learn_from():
     # Zero weights give the actor a zero gradient, so Adam leaves it where it was; the critic moved.
     assert all(torch.equal(a, p) for a, p in zip(actor_before, agent.actor.parameters()))
     assert any(not torch.equal(a, p) for a, p in zip(critic_before, agent.critic.parameters()))
+
+
+def test_diagnostics_average_each_window_of_updates_and_the_reward_bias_reads_the_zero_reward_steps():
+    # Chain's reward is 0 in one state of four: the reward head's output is pinned to 0.25 (output layer zero,
+    # bias 0.25, and no learning: lr ~ 0), so its mean prediction on those steps must be exactly 0.25.
+    config = DreamerConfig.v2("smoke", prefill=64, train_ratio=16.0, wm_lr=1e-30)
+    agent = DreamerAgent(vec(Chain), config, 0, diagnostics_every=3)
+    head = agent.wm.reward.net[-1]
+    with torch.no_grad():
+        head.weight.zero_()
+        head.bias.fill_(0.25)
+    agent.learn(300, FakeRecorder())
+    rows = agent.diagnostics
+    assert len(rows) == agent.wm_updates // 3 > 2
+    assert [r["world_model_updates"] for r in rows] == [3 * (i + 1) for i in range(len(rows))]
+    assert all(r["reward_bias_at_zero"] == pytest.approx(0.25, abs=1e-6) for r in rows)
+    assert all(0.0 < r["policy_entropy"] <= np.log(3) + 1e-6 and np.isfinite(r["critic_value"]) for r in rows)
+    assert np.all(np.diff([r["env_step"] for r in rows]) >= 0)
+
+
+def test_diagnostics_every_must_be_a_positive_int():
+    with pytest.raises(ValueError, match="diagnostics_every must be a positive int"):
+        DreamerAgent(vec(Chain), DreamerConfig.v3("smoke"), 0, diagnostics_every=0)

@@ -141,6 +141,42 @@ def test_sweep_resumes_and_retries_only_what_is_unfinished(tmp_path, monkeypatch
     assert not storage.is_finished(tmp_path, replace(specs[0], post_steps=2048))
 
 
+def test_a_run_finished_under_another_preset_is_not_finished(tmp_path, monkeypatch, smoke_table):
+    # The spec hash cannot see a family's presets; the manifest's resolved agent configuration can.
+    from dataclasses import replace as replace_config
+
+    from otta_lib.agents.exploration import family
+
+    record = storage.agent_config_record(SMOKE)
+    assert record["ppo"]["gamma"] == SMOKE.agent_config().ppo.gamma
+    manifest = {"run_id": SMOKE.run_id, "spec": SMOKE.as_dict(), "spec_hash": SMOKE.spec_hash, "status": "finished",
+                "agent_config": record, "agent_config_hash": storage.hash_spec(record), "episodes": len(smoke_table)}
+    storage.write_result(tmp_path, SMOKE.run_id, smoke_table, manifest)
+    assert storage.is_finished(tmp_path, SMOKE)
+
+    make_config = family.make_config
+    monkeypatch.setattr(family, "make_config",
+                        lambda spec: replace_config(make_config(spec), ppo=replace_config(make_config(spec).ppo,
+                                                                                          gamma=0.5)))
+    assert storage.hash_spec(storage.agent_config_record(SMOKE)) != manifest["agent_config_hash"]
+    assert "finished with another agent configuration" in storage.run_problem(tmp_path, SMOKE)
+    # a manifest from before the field existed is taken as it is
+    legacy = {k: v for k, v in manifest.items() if not k.startswith("agent_config")}
+    storage.write_result(tmp_path, SMOKE.run_id, smoke_table, legacy)
+    assert storage.is_finished(tmp_path, SMOKE)
+    # and one whose recorded hash is not its own configuration's is refused by every reader
+    storage.write_result(tmp_path, SMOKE.run_id, smoke_table, {**manifest, "agent_config_hash": "0" * 16})
+    assert "is not the hash of its own agent_config" in storage.run_problem(tmp_path, SMOKE)
+
+
+def test_a_runs_manifest_records_the_agent_configuration_it_resolved_to(tmp_path):
+    assert run(SMOKE, tmp_path, progress=False) == "finished"
+    manifest = storage.read_manifest(tmp_path, SMOKE.run_id)
+    assert manifest["agent_config"] == storage.agent_config_record(SMOKE)
+    assert manifest["agent_config_hash"] == storage.hash_spec(manifest["agent_config"])
+    assert storage.is_finished(tmp_path, SMOKE)
+
+
 def test_serial_and_process_executors_write_the_same_shards(tmp_path):
     specs = sweep("novgrid", "smoke")
     executors.run_sweep(specs, tmp_path / "serial", executor="serial", progress=False)

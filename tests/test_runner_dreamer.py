@@ -97,8 +97,13 @@ def test_a_killed_run_resumes_from_its_checkpoint_to_the_same_table(tmp_path, mo
     from otta_lib.agents.base import Checkpoint
     from otta_lib.experiments import recording
 
+    from otta_lib.agents.dreamer.agent import DreamerAgent
+
+    # diagnostics windows of 4 updates, so the table's diagnostic columns must resume exactly too
+    monkeypatch.setitem(DreamerAgent.__init__.__kwdefaults__, "diagnostics_every", 4)
     spec = tiny(novelty="LavaProof")
     whole = train(spec, progress=False).drop(columns="wall_s")
+    assert whole["critic_value"].notna().any()
     checkpoint = Checkpoint(tmp_path / "run.ckpt", every=200)
     step = recording.EpisodeRecorder.step
 
@@ -161,3 +166,20 @@ def test_a_finished_run_leaves_no_checkpoint_and_removes_only_its_own(tmp_path, 
     assert run(spec, tmp_path, progress=False) == "finished"
     assert written and set(written) == {storage.checkpoint_path(tmp_path, spec)}
     assert not storage.checkpoint_path(tmp_path, spec).exists() and other.exists()
+
+
+def test_the_table_carries_what_the_agent_believed_window_by_window(monkeypatch):
+    from otta_lib.agents.dreamer.agent import DIAGNOSTICS, DreamerAgent
+    from otta_lib.agents.dreamer.family import with_diagnostics
+
+    monkeypatch.setitem(DreamerAgent.__init__.__kwdefaults__, "diagnostics_every", 4)
+    table = train(tiny(agent="dreamerv2", novelty="LavaProof"), progress=False)
+    assert set(DIAGNOSTICS) <= set(table.columns)
+    before = table["env_step"] < table["env_step"][table["critic_value"].notna()].min()
+    assert before.any() and table.loc[before, list(DIAGNOSTICS)].isna().all().all()
+    later = table[~before]
+    assert len(later) and np.isfinite(later[["critic_value", "policy_entropy", "wm_loss"]].to_numpy()).all()
+    # each row reads the latest window at or before its env step (hand case)
+    rows = [{"env_step": 10, **dict.fromkeys(DIAGNOSTICS, 1.0)}, {"env_step": 20, **dict.fromkeys(DIAGNOSTICS, 2.0)}]
+    out = with_diagnostics(pd.DataFrame({"env_step": [5, 10, 19, 20, 99, 12]}), rows)
+    assert out["critic_value"].fillna(-1).tolist() == [-1, 1, 1, 2, 2, 1]

@@ -8,10 +8,16 @@ Reading: a run *exists* for every reader (notebooks through :func:`read_runs`, `
 ``finished``, its ``spec_hash`` is the hash of the spec it records, its shard is a valid episode table whose
 ``run_id`` column and episode count match the manifest, and its experiment and scale are the folder's. Anything
 else is an error that names every bad file and why; nothing is silently skipped or merged.
+
+A resuming sweep also refuses a run whose manifest records an ``agent_config_hash`` other than the one its spec
+resolves to today (:func:`agent_config_record`): the spec hash sees ``agent_kwargs`` but not the family's
+presets, so a changed preset (say DreamerV2's ``small`` discount) would otherwise keep the old runs. Manifests
+written before the field existed carry no such hash and are taken as they are.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import errno
 import fcntl
 import hashlib
@@ -109,6 +115,18 @@ def hash_spec(spec: dict) -> str:
     return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
 
 
+def agent_config_record(spec) -> dict:
+    """The spec's agent configuration as its family resolves it now, presets included, as plain JSON (what a
+    manifest's ``agent_config`` holds; its :func:`hash_spec` is the manifest's ``agent_config_hash``).
+
+    Values JSON cannot hold are written as their ``repr``. What a family leaves out of its config dataclass is
+    not seen (chapter 4's exploration methods resolve their own defaults, e.g. the calibrated β, when built).
+    """
+    config = spec.agent_config()
+    values = dataclasses.asdict(config) if dataclasses.is_dataclass(config) else {"repr": repr(config)}
+    return json.loads(json.dumps(values, sort_keys=True, default=repr))
+
+
 def read_manifest(out_dir, run_id: str) -> dict | None:
     """The manifest of ``run_id``, ``None`` if there is none; unreadable JSON is a ``ValueError`` naming it."""
     path = manifest_path(out_dir, run_id)
@@ -151,11 +169,13 @@ def folder_scope(out_dir) -> tuple[str | None, str | None]:
     return experiment, scale
 
 
-def _check_run(out_dir: Path, run_id: str, spec_hash: str | None = None
+def _check_run(out_dir: Path, run_id: str, spec_hash: str | None = None, agent_config_hash: str | None = None
                ) -> tuple[pd.DataFrame | None, tuple[Path, str] | None]:
     """``(table, None)`` for a valid run, else ``(None, (the bad file, why))``.
 
-    ``spec_hash``, when given, is the hash the run must have been made for (a resuming sweep's spec).
+    ``spec_hash``, when given, is the hash the run must have been made for (a resuming sweep's spec), and
+    ``agent_config_hash`` the hash of the agent configuration that spec resolves to now; a manifest that records
+    another one is refused (one that records none predates the field and is not).
     """
     manifest_file, shard_file = manifest_path(out_dir, run_id), shard_path(out_dir, run_id)
     try:
@@ -173,6 +193,12 @@ def _check_run(out_dir: Path, run_id: str, spec_hash: str | None = None
     if spec_hash is not None and manifest["spec_hash"] != spec_hash:
         return None, (manifest_file, f"finished for another spec (hash {manifest['spec_hash']}, this one's is "
                                      f"{spec_hash})")
+    recorded = manifest.get("agent_config_hash")
+    if recorded is not None and recorded != hash_spec(manifest.get("agent_config")):
+        return None, (manifest_file, f"agent_config_hash {recorded!r} is not the hash of its own agent_config")
+    if agent_config_hash is not None and recorded is not None and recorded != agent_config_hash:
+        return None, (manifest_file, f"finished with another agent configuration (hash {recorded}; the spec "
+                                     f"resolves to {agent_config_hash} now: a preset of its family changed)")
     if manifest.get("run_id") != run_id:
         return None, (manifest_file, f"run_id {manifest.get('run_id')!r} is not its file name's {run_id!r}")
     if not shard_file.exists():
@@ -196,7 +222,7 @@ def _check_run(out_dir: Path, run_id: str, spec_hash: str | None = None
 
 def run_problem(out_dir, spec) -> str | None:
     """Why ``spec`` has no valid finished run in ``out_dir`` (``"missing"`` if nothing is there), or ``None``."""
-    problem = _check_run(Path(out_dir), spec.run_id, spec.spec_hash)[1]
+    problem = _check_run(Path(out_dir), spec.run_id, spec.spec_hash, hash_spec(agent_config_record(spec)))[1]
     return None if problem is None else (problem[1] if problem[1] == "missing" else f"{problem[0].name}: {problem[1]}")
 
 

@@ -49,8 +49,10 @@ class ScalarHead(nn.Module):
     def mean(self, x) -> torch.Tensor:
         return self.mean_of(run_mlp(self.net, x))
 
-    def nll(self, x, target: torch.Tensor) -> torch.Tensor:
-        return self.nll_of(run_mlp(self.net, x), target)
+    def nll_and_mean(self, x, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The NLL and (detached) the prediction, from one forward pass."""
+        out = run_mlp(self.net, x)
+        return self.nll_of(out, target), self.mean_of(out.detach())
 
     def mean_of(self, out: torch.Tensor) -> torch.Tensor:
         return self.twohot.mean(out) if self.twohot is not None else out.squeeze(-1)
@@ -146,6 +148,14 @@ class Actor(nn.Module):
         return dist.log_prob(actions.detach()).sum(-1), dist.entropy().sum(-1)
 
 
+#: What :attr:`DreamerAgent.diagnostics` averages per window of updates (each also in ``last_metrics``):
+#: ``critic_value``, the critic's mean value of the imagination's start states (the one its λ-returns
+#: bootstrap from: V2's target critic); ``policy_entropy``, the actor's mean entropy over imagination (nats);
+#: ``reward_bias_at_zero``, the reward head's mean prediction on replayed steps whose reward is exactly 0 (NaN in
+#: a window without one) -- a bias b there is worth b / (1 - γ) to an episode that never ends; ``wm_loss``.
+DIAGNOSTICS = ("critic_value", "policy_entropy", "reward_bias_at_zero", "wm_loss")
+
+
 def _flag_grads(module: nn.Module, flag: bool) -> None:
     for p in module.parameters():
         p.requires_grad_(flag)
@@ -156,11 +166,20 @@ class DreamerAgent:
 
     ``selector`` (replay seam), ``bottleneck`` (a factory ``feat_dim -> Bottleneck``) and ``behaviour_split``
     default to DreamerV3's uniform replay, identity and "everything to both".
+
+    ``diagnostics`` gains one row per ``diagnostics_every`` updates: the env step and the means over those
+    updates of :data:`DIAGNOSTICS` -- what the agent believed while it trained, so that a run that stops
+    learning can be read afterwards (a DreamerV2 run that collapsed to time-outs had a critic valuing a
+    never-ending episode above the goal's 0.97, fed by a reward head predicting about +0.007 where the reward
+    is 0; data/pilots/dreamer-v2-collapse).
     """
 
     def __init__(self, venv, config: DreamerConfig, seed: int, *, selector: Selector | None = None,
                  bottleneck: Callable[[int], Bottleneck] | None = None,
-                 behaviour_split: Callable[[ImaginedBatch], tuple[ImaginedBatch, ImaginedBatch]] | None = None):
+                 behaviour_split: Callable[[ImaginedBatch], tuple[ImaginedBatch, ImaginedBatch]] | None = None,
+                 diagnostics_every: int = 50):
+        if isinstance(diagnostics_every, bool) or not isinstance(diagnostics_every, int) or diagnostics_every < 1:
+            raise ValueError(f"diagnostics_every must be a positive int (updates), got {diagnostics_every!r}")
         if not isinstance(config, DreamerConfig):
             raise TypeError(f"config must be a DreamerConfig, got {type(config).__name__}")
         self.config, self.seed, self.venv = config, int(seed), venv
@@ -203,6 +222,9 @@ class DreamerAgent:
         self._obs = None
         self._last_ckpt = 0
         self.last_metrics: dict[str, float] = {}
+        self.diagnostics_every = diagnostics_every
+        self.diagnostics: list[dict] = []
+        self._window: dict[str, list[float]] = {name: [] for name in DIAGNOSTICS}
 
     # -- acting ---------------------------------------------------------------------------------------------
     def _obs_tensor(self, obs: np.ndarray) -> torch.Tensor:
@@ -326,6 +348,18 @@ class DreamerAgent:
         h, z, cont, per_step = self._world_model_step(batch)
         td = self._behaviour_step(h, z, cont)
         self.replay.selector.update(starts, {"wm_loss": per_step, "td_error": td})
+        self._record_diagnostics()
+
+    def _record_diagnostics(self) -> None:
+        for name in DIAGNOSTICS:
+            self._window[name].append(self.last_metrics[name])
+        if self.wm_updates % self.diagnostics_every == 0:
+            row = {"env_step": self.env_steps, "world_model_updates": self.wm_updates}
+            for name, values in self._window.items():
+                finite = [v for v in values if np.isfinite(v)]
+                row[name] = float(np.mean(finite)) if finite else float("nan")
+                values.clear()
+            self.diagnostics.append(row)
 
     def _world_model_step(self, batch: dict):
         """V3 eq. 5: prediction losses + balanced KL with free bits, plus the bottleneck's aux losses.
@@ -343,7 +377,7 @@ class DreamerAgent:
         h, z, post, prior = self.wm.rssm.observe(embed, action, is_first, self.gen)
         latent, aux = self.wm.latent(h, z)
         dec = self.wm.decoder_loss(latent, obs)
-        rew = self.wm.reward.nll(latent, reward)
+        rew, reward_pred = self.wm.reward.nll_and_mean(latent, reward)
         con = F.binary_cross_entropy_with_logits(self.wm.cont(latent).squeeze(-1), cont, reduction="none")
         kl, dyn, rep = kl_loss(post, prior, c.kl_dyn, c.kl_rep, c.free_bits, c.free_bits_mode)
         per_step = dec + rew + c.cont_scale * con + kl
@@ -358,6 +392,9 @@ class DreamerAgent:
         self.last_metrics = {"wm_loss": float(wm_loss.detach()), "kl_dyn": float(dyn.detach().mean()),
                              "kl_rep": float(rep.detach().mean()), "decoder": float(dec.detach().mean()),
                              "reward": float(rew.detach().mean())}
+        at_zero = reward == 0
+        self.last_metrics["reward_bias_at_zero"] = (float(reward_pred[at_zero].mean()) if bool(at_zero.any())
+                                                    else float("nan"))
         n = c.batch_size * c.seq_len
         return h.detach().reshape(n, -1), z.detach().reshape(n, -1), cont.reshape(n), per_step.detach().numpy()
 
@@ -367,7 +404,7 @@ class DreamerAgent:
         c = self.config
         imagined = self._imagine(h, z, cont)
         actor_batch, critic_batch = self.split(imagined)
-        actor_loss = self._actor_loss(actor_batch)
+        actor_loss, entropy = self._actor_loss(actor_batch)
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         nn.utils.clip_grad_norm_(self.actor.parameters(), c.ac_clip)
@@ -381,7 +418,8 @@ class DreamerAgent:
         self.critic_opt.step()
         self._update_slow_critic()
         self.last_metrics.update(actor_loss=float(actor_loss.detach()), critic_loss=float(critic_loss.detach()),
-                                 return_scale=float(self._scale))
+                                 return_scale=float(self._scale), policy_entropy=entropy,
+                                 critic_value=float(imagined.values[0].mean()))
         with torch.no_grad():
             td = (imagined.weights * (imagined.returns - imagined.values[:-1]).abs()).mean(0)
         return td.reshape(c.batch_size, c.seq_len).numpy()
@@ -496,8 +534,9 @@ class DreamerAgent:
                              policy_entropy=torch.stack(entropies) if entropies else None, critic_out=critic_out,
                              slow_values=slow_values)
 
-    def _actor_loss(self, b: ImaginedBatch) -> torch.Tensor:
-        """REINFORCE  -ln π(a|s) sg(A) (discrete) or dynamics backprop -R/S (continuous), minus η H[π]."""
+    def _actor_loss(self, b: ImaginedBatch) -> tuple[torch.Tensor, float]:
+        """REINFORCE  -ln π(a|s) sg(A) (discrete) or dynamics backprop -R/S (continuous), minus η H[π];
+        and the mean entropy (a diagnostic)."""
         c = self.config
         if b.policy_logp is not None:
             logp, entropy = b.policy_logp, b.policy_entropy
@@ -511,7 +550,7 @@ class DreamerAgent:
             objective = logp * b.advantages
         else:
             objective = b.returns / self._scale
-        return -(b.weights * (objective + eta * entropy)).mean()
+        return -(b.weights * (objective + eta * entropy)).mean(), float(entropy.detach().mean())
 
     def _critic_loss(self, b: ImaginedBatch) -> torch.Tensor:
         """NLL of the λ-return under the critic, plus (V3) a regulariser towards the slow critic's output."""
@@ -553,6 +592,7 @@ class DreamerAgent:
             "venv": cloudpickle.dumps(self.venv),
             "acting": {"obs": self._obs, "h": self._h, "z": self._z, "prev": self._prev, "first": self._first},
             "recorder": recorder.state_dict(),
+            "diagnostics": {"rows": self.diagnostics, "window": self._window},
         }
 
     def save(self, path, recorder) -> None:
@@ -589,3 +629,4 @@ class DreamerAgent:
         self._obs, self._h, self._z = acting["obs"], acting["h"], acting["z"]
         self._prev, self._first = acting["prev"], acting["first"]
         recorder.load_state_dict(state["recorder"])
+        self.diagnostics, self._window = state["diagnostics"]["rows"], state["diagnostics"]["window"]

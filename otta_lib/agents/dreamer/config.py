@@ -75,20 +75,28 @@ SMOKE_SCHEDULE = dict(batch_size=8, seq_len=16, horizon=8, train_ratio=32.0, pre
 #: ``small``: the model and train ratio that fit an 800k-step chapter-6 run in under an hour on one core.
 SMALL_SCHEDULE = dict(batch_size=16, seq_len=32, horizon=15, train_ratio=8.0, prefill=2_000, capacity=200_000)
 
-#: DreamerV2 ``small`` on NovGrid (its Atari column, discrete actions): V2's learning rates x10 and γ = 0.99.
+#: DreamerV2 ``small`` on NovGrid (its Atari column, discrete actions): V2's learning rates x10 and γ = 0.95.
 #: Pilot on LavaProof's source task (LavaShortcutMaze-6x6), seed 0, train ratio 8, 200k env steps (~3.1k actor
 #: updates; data/pilots/dreamer-lavaproof-source/lr_gamma.py): with V2's Atari rates (2e-4 / 4e-5 / 1e-4) and
 #: γ = 0.999 the agent never reaches the goal (nor in the 300k source steps of a full chapter-6 run); rates x3
 #: learn to avoid the lava, not to reach the goal; rates x10 reach it in 77% of episodes at 80k-100k steps and
 #: collapse to time-outs by 140k; rates x10 with γ = 0.99 converge to the old path's 0.970 by 100k (PPO: ~50k)
-#: and stay; V2's rates with γ = 0.99 never reach the goal. Why, as far as the pilot shows: V2's rates are tuned
-#: for 1e5-1e6+ updates where a small run makes ~1e4 (smoke's rates are raised for the same reason), and γ =
-#: 0.999 was set for Atari's dense clipped rewards, while here the only reward ends the episode (a 1,000-step
-#: horizon lets a small value bias for staying alive outweigh it -- a likely reason, not shown). 0.99 is the
-#: thesis's PPO γ. DMC small (continuous) keeps V2's DMC column: it was not piloted. Not yet understood: the first
-#: full chapter-6 run at this preset (LavaProof seed 0, 600k steps) held the old path at 0.970 until ~520k (~8.4k
-#: updates) and then collapsed to time-outs, as the rates-x10 / γ-0.999 pilot did after ~1.8k updates.
-V2_SMALL_ATARI = dict(wm_lr=2e-3, actor_lr=4e-4, critic_lr=1e-3, gamma=0.99)
+#: and stay to 200k; V2's rates with γ = 0.99 never reach the goal. V2's rates are tuned for 1e5-1e6+ updates
+#: where a small run makes ~1e4 (smoke's rates are raised for the same reason); γ = 0.999 was set for Atari's
+#: dense clipped rewards, while here the only reward ends the episode. DMC small (continuous) keeps V2's DMC
+#: column: it was not piloted.
+#: γ = 0.99 was not enough either: the first full chapter-6 runs at it collapsed to time-outs after learning the source
+#: (LavaProof seed 0 at ~210k steps, recovering, and again at ~520k; seed 1 at ~110k), and the critic was why
+#: (data/pilots/dreamer-v2-collapse/diagnose.py, seed 1): its mean value of replayed states rose from 0.29 to
+#: 1.2-1.5 -- above the 0.97 any episode can return -- before and through the collapse, the actor then walking
+#: into a wall for 360 steps, a never-ending episode the critic valued at ~1.4 and the reward head credited with
+#: about +0.007 per step where the reward is 0 (V2's MSE head; ×1/(1-γ) = 100 that alone is worth ~0.7). With
+#: γ = 0.95 the same seed converged by 120k and held the old path with the critic's values at or below ~0.98;
+#: wm_lr x3 instead of x10 (γ 0.99) still collapsed (at ~180k). A lower γ shortens the horizon over which the
+#: critic's and the reward head's errors add up (1/(1-γ) = 20 steps instead of 100), and still prefers the
+#: shorter path on these mazes (0.95^12 = 0.54 for LavaProof's 12 steps). V3's two-hot reward and critic with
+#: percentile-normalised returns did not need it (γ 0.997, same pilot task, stable through 200k).
+V2_SMALL_ATARI = dict(wm_lr=2e-3, actor_lr=4e-4, critic_lr=1e-3, gamma=0.95)
 
 #: The pilot behind the ``small`` preset (see :meth:`DreamerConfig.v2` / ``v3`` docstrings and bench/dreamer.py).
 SMALL_TIMING = (
@@ -252,8 +260,9 @@ class DreamerConfig:
         batch 16×50; train every 16 (Atari) / 5 (DMC) policy steps is train ratio 50 / 160; replay 2e6 steps.
         ``domain`` picks the Atari (discrete) or DMC (continuous) column; ``small`` and ``smoke`` keep V2's
         algorithm with the sizes of the V3 presets of the same name; Atari ``small`` also takes
-        :data:`V2_SMALL_ATARI` (rates x10, γ = 0.99, from a pilot: with the published ones it never learnt
-        chapter 6's LavaProof source task).
+        :data:`V2_SMALL_ATARI` (rates x10, γ = 0.95, from pilots: with the published ones it never learnt
+        chapter 6's LavaProof source task, and with γ = 0.99 its critic over-valued never-ending episodes until
+        it collapsed to time-outs).
         """
         if domain not in ("atari", "dmc"):
             raise ValueError(f"unknown DreamerV2 domain {domain!r}; choose 'atari' or 'dmc'")

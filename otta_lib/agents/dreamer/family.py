@@ -8,11 +8,17 @@ override (``size`` as a dict of :class:`~.config.ModelSize` fields):
   (continuous); by default ``dmc`` on dm_control tasks and ``atari`` on NovGrid;
 - ``observation``: ``vector`` (default; NovGrid's flattened 7×7×3 symbolic view, dm_control's state) or
   ``pixels`` (NovGrid only: the agent's partial view rendered as a 56×56 RGB image, 8-pixel tiles).
+
+A Dreamer run's episode table has, besides every run's columns and ``world_model_updates``, the agent's
+diagnostics (:data:`~.agent.DIAGNOSTICS`: ``critic_value``, ``policy_entropy``, ``reward_bias_at_zero``,
+``wm_loss``), each row reading the latest 50-update window that ended at or before its env step.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+
+import numpy as np
 
 from otta_lib.agents import envs
 from otta_lib.agents.dreamer.config import DreamerConfig, ModelSize
@@ -95,6 +101,23 @@ class RunDreamer:
     def close(self) -> None:
         self.agent.close()
         self.venv.close()
+
+    def finish(self, table):
+        """The table with the agent's diagnostics (:data:`~.agent.DIAGNOSTICS`) as columns: each row gets the
+        latest window that ended at or before its env step (NaN before the first)."""
+        return with_diagnostics(table, self.agent.diagnostics)
+
+
+def with_diagnostics(table, diagnostics: list[dict]):
+    from otta_lib.agents.dreamer.agent import DIAGNOSTICS
+
+    steps = np.array([row["env_step"] for row in diagnostics], dtype=np.int64)
+    latest = np.searchsorted(steps, table["env_step"].to_numpy(), side="right") - 1
+    columns = {}
+    for name in DIAGNOSTICS:
+        values = np.array([row[name] for row in diagnostics] + [np.nan], dtype=np.float64)
+        columns[name] = values[np.where(latest >= 0, latest, len(diagnostics))]
+    return table.assign(**columns)
 
 
 def build(spec, config: DreamerAgentConfig):
