@@ -111,7 +111,8 @@ def _json_default(value):
 
 
 def hash_spec(spec: dict) -> str:
-    """The hash of a spec's fields (``RunSpec.as_dict()``): what a manifest's ``spec_hash`` must equal."""
+    """The hash of a spec's fields (``RunSpec.as_dict()``): what a manifest's ``spec_hash`` must equal. (Any JSON
+    dict hashes the same way: a manifest's ``agent_config_hash`` is this of its ``agent_config``.)"""
     return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
 
 
