@@ -96,6 +96,8 @@ SMALL_SCHEDULE = dict(batch_size=16, seq_len=32, horizon=15, train_ratio=8.0, pr
 #: critic's and the reward head's errors add up (1/(1-γ) = 20 steps instead of 100), and still prefers the
 #: shorter path on these mazes (0.95^12 = 0.54 for LavaProof's 12 steps). V3's two-hot reward and critic with
 #: percentile-normalised returns did not need it (γ 0.997, same pilot task, stable through 200k).
+#: Not a complete fix: in the chapter-6 sweep at γ = 0.95, LavaProof seed 3 learnt the source by ~180k and still
+#: collapsed at ~250k, turning in place, its critic valuing those states at ~0.84 where they are worth 0.
 V2_SMALL_ATARI = dict(wm_lr=2e-3, actor_lr=4e-4, critic_lr=1e-3, gamma=0.95)
 
 #: The pilot behind the ``small`` preset (see :meth:`DreamerConfig.v2` / ``v3`` docstrings and bench/dreamer.py).
