@@ -9,8 +9,9 @@ from otta_lib.experiments.presets import LEGACY_CONTROL, sweep
 from otta_lib.experiments.spec import RunSpec
 
 GRID_TASKS = {"DoorKeyChange", "LavaNotSafe", "LavaProof", "CrossingBarrier"}
-# the continuous task per scale: the thesis's walker at paper; cartpole swing-up below (the shipped small runs)
-CONTINUOUS = {"smoke": "CartpolePoleLengthIncrease", "small": "CartpolePoleLengthIncrease",
+# the continuous task per scale: the thesis's walker at paper; cartpole balance at small (swing-up learned nothing
+# there); swing-up at smoke, where nothing learns
+CONTINUOUS = {"smoke": "CartpolePoleLengthIncrease", "small": "CartpoleBalancePoleLengthIncrease",
               "paper": "WalkerThighIncrease"}
 
 

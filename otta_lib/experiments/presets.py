@@ -87,13 +87,12 @@ def worldcloner_sweep(scale: str) -> list[RunSpec]:
 # mazes are 9x9 here. ``small`` fits this 2-core machine: the smallest grid of each env and budgets chosen from a
 # PPO pilot (see notebooks/02_exploration.ipynb). The pilot's PPO did not learn LavaCrossing-7x7 in 200k steps
 # (the thesis gives it 5M), so small runs both lava novelties on Chapter 6's fixed LavaShortcutMaze-6x6, where
-# PPO converges in about 50k; the walker does not learn at a small budget either. The shipped small runs use
-# cartpole swing-up at 100k + 100k, which learned nothing there (returns 140-220). Its replacement, piloted and
-# to be switched in together with the chapter's rerun (so that the shipped runs keep matching their preset until
-# then), is cartpole *balance* with the pole lengthened 1 -> 4 m (1 -> 2 m does not hurt a balancing policy),
+# PPO converges in about 50k; the walker does not learn at a small budget either. The continuous task at small is
+# cartpole *balance* with the pole lengthened 1 -> 4 m (1 -> 2 m does not hurt a balancing policy),
 # CartpoleBalancePoleLengthIncrease at 300k + 250k: in a 3-seed pilot PPO reached a source asymptote of 997-998
-# by 140k-184k steps, dropped to 436-620 at the injection and recovered to 963-998 within 250k. Neither is the
-# thesis's walker task, and the notebook never places them under the walker's numbers.
+# by 140k-184k steps, dropped to 436-620 at the injection and recovered to 963-998 within 250k. It replaced
+# cartpole swing-up at 100k + 100k, on which no agent learned anything (returns 140-220), with the chapter's rerun.
+# Neither is the thesis's walker task, and the notebook never places them under the walker's numbers.
 _EXPLORATION = {
     "smoke": dict(tasks={"DoorKeyChange": ("TwoKeyDoorKey", 6, 512, 512), "LavaNotSafe": ("LavaMaze", 7, 512, 512),
                          "LavaProof": ("LavaMaze", 7, 512, 512), "CrossingBarrier": ("SimpleCrossing", 7, 512, 512),
@@ -104,7 +103,7 @@ _EXPLORATION = {
                          "LavaNotSafe": ("LavaShortcutMaze", 6, 50_000, 150_000),
                          "LavaProof": ("LavaShortcutMaze", 6, 100_000, 150_000),
                          "CrossingBarrier": ("SimpleCrossing", 7, 150_000, 150_000),
-                         "CartpolePoleLengthIncrease": (None, None, 100_000, 100_000)},
+                         "CartpoleBalancePoleLengthIncrease": (None, None, 300_000, 250_000)},
                   n_envs=4, eval_every=25_000, eval_episodes=5, agent_kwargs={"n_steps": 512},
                   seeds=(0, 1, 2, 3, 4)),
     "paper": dict(tasks={"DoorKeyChange": ("TwoKeyDoorKey", 8, 5_000_000, 3_000_000),
