@@ -233,6 +233,28 @@ def test_diagnostics_average_each_window_of_updates_and_the_reward_bias_reads_th
     assert np.all(np.diff([r["env_step"] for r in rows]) >= 0)
 
 
+def test_the_critics_largest_value_is_the_windows_maximum_not_its_mean():
+    agent = DreamerAgent(vec(Chain), DreamerConfig.v2("smoke", prefill=64, train_ratio=16.0), 0, diagnostics_every=3)
+    per_update = []
+    record = agent._record_diagnostics
+
+    def spy():
+        per_update.append((agent.last_metrics["critic_value"], agent.last_metrics["critic_value_max"]))
+        record()
+
+    agent._record_diagnostics = spy
+    agent.learn(300, FakeRecorder())
+    rows = agent.diagnostics
+    assert len(rows) > 2
+    for i, row in enumerate(rows):
+        window = per_update[3 * i:3 * i + 3]
+        assert row["critic_value_max"] == pytest.approx(max(m for _, m in window), rel=1e-12)
+        assert row["critic_value"] == pytest.approx(np.mean([v for v, _ in window]), rel=1e-12)
+    # The maximum is over every imagined state, so it is never below the mean over the start states.
+    assert all(m >= v for v, m in per_update)
+    assert len({m for _, m in per_update}) > 1
+
+
 def test_diagnostics_every_must_be_a_positive_int():
     with pytest.raises(ValueError, match="diagnostics_every must be a positive int"):
         DreamerAgent(vec(Chain), DreamerConfig.v3("smoke"), 0, diagnostics_every=0)

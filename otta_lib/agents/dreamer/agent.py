@@ -152,8 +152,13 @@ class Actor(nn.Module):
 #: ``critic_value``, the critic's mean value of the imagination's start states (the one its λ-returns
 #: bootstrap from: V2's target critic); ``policy_entropy``, the actor's mean entropy over imagination (nats);
 #: ``reward_bias_at_zero``, the reward head's mean prediction on replayed steps whose reward is exactly 0 (NaN in
-#: a window without one) -- a bias b there is worth b / (1 - γ) to an episode that never ends; ``wm_loss``.
-DIAGNOSTICS = ("critic_value", "policy_entropy", "reward_bias_at_zero", "wm_loss")
+#: a window without one) -- a bias b there is worth b / (1 - γ) to an episode that never ends; ``wm_loss``;
+#: ``critic_value_max``, the largest value the critic gave any imagined state, the window's maximum, not its mean:
+#: a critic over-valuing only the states the actor loops in hides in the mean over replayed starts (a DreamerV2
+#: LavaProof run that collapsed had a mean of 0.5-0.8 while it valued its looping states at 0.84 and imagined
+#: values reached 3.8, above any return the task pays).
+DIAGNOSTICS = ("critic_value", "policy_entropy", "reward_bias_at_zero", "wm_loss", "critic_value_max")
+_WINDOW_REDUCE = {"critic_value_max": np.max}  # every other diagnostic is the window's mean
 
 
 def _flag_grads(module: nn.Module, flag: bool) -> None:
@@ -357,7 +362,7 @@ class DreamerAgent:
             row = {"env_step": self.env_steps, "world_model_updates": self.wm_updates}
             for name, values in self._window.items():
                 finite = [v for v in values if np.isfinite(v)]
-                row[name] = float(np.mean(finite)) if finite else float("nan")
+                row[name] = float(_WINDOW_REDUCE.get(name, np.mean)(finite)) if finite else float("nan")
                 values.clear()
             self.diagnostics.append(row)
 
@@ -419,7 +424,8 @@ class DreamerAgent:
         self._update_slow_critic()
         self.last_metrics.update(actor_loss=float(actor_loss.detach()), critic_loss=float(critic_loss.detach()),
                                  return_scale=float(self._scale), policy_entropy=entropy,
-                                 critic_value=float(imagined.values[0].mean()))
+                                 critic_value=float(imagined.values[0].mean()),
+                                 critic_value_max=float(imagined.values.max()))
         with torch.no_grad():
             td = (imagined.weights * (imagined.returns - imagined.values[:-1]).abs()).mean(0)
         return td.reshape(c.batch_size, c.seq_len).numpy()

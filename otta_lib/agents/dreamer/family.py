@@ -11,7 +11,7 @@ override (``size`` as a dict of :class:`~.config.ModelSize` fields):
 
 A Dreamer run's episode table has, besides every run's columns and ``world_model_updates``, the agent's
 diagnostics (:data:`~.agent.DIAGNOSTICS`: ``critic_value``, ``policy_entropy``, ``reward_bias_at_zero``,
-``wm_loss``), each row reading the latest 50-update window that ended at or before its env step.
+``wm_loss``, ``critic_value_max``), each row reading the latest 50-update window that ended at or before its env step.
 """
 
 from __future__ import annotations
@@ -115,7 +115,8 @@ def with_diagnostics(table, diagnostics: list[dict]):
     latest = np.searchsorted(steps, table["env_step"].to_numpy(), side="right") - 1
     columns = {}
     for name in DIAGNOSTICS:
-        values = np.array([row[name] for row in diagnostics] + [np.nan], dtype=np.float64)
+        # .get: a checkpoint written before a diagnostic was added resumes with NaN for it in its early windows
+        values = np.array([row.get(name, np.nan) for row in diagnostics] + [np.nan], dtype=np.float64)
         columns[name] = values[np.where(latest >= 0, latest, len(diagnostics))]
     return table.assign(**columns)
 
