@@ -216,15 +216,20 @@ def test_behaviour_split_decides_what_actor_and_critic_learn_from():
 
 
 def test_diagnostics_average_each_window_of_updates_and_the_reward_bias_reads_the_zero_reward_steps():
-    # Chain's reward is 0 in one state of four: the reward head's output is pinned to 0.25 (output layer zero,
-    # bias 0.25, and no learning: lr ~ 0), so its mean prediction on those steps must be exactly 0.25.
-    config = DreamerConfig.v2("smoke", prefill=64, train_ratio=16.0, wm_lr=1e-30)
+    # Chain's reward is 0 in one state of four. The reward head's prediction is replaced by 0.25 + 10 * reward, so
+    # its mean is exactly 0.25 on the steps whose reward is 0 and above it on any mix that includes a rewarded step.
+    config = DreamerConfig.v2("smoke", prefill=64, train_ratio=16.0)
     agent = DreamerAgent(vec(Chain), config, 0, diagnostics_every=3)
-    head = agent.wm.reward.net[-1]
-    with torch.no_grad():
-        head.weight.zero_()
-        head.bias.fill_(0.25)
+    nll_and_mean = agent.wm.reward.nll_and_mean
+    rewarded = []
+
+    def known_prediction(latent, target):
+        rewarded.append(bool((target != 0).any()))
+        return nll_and_mean(latent, target)[0], 0.25 + 10.0 * target
+
+    agent.wm.reward.nll_and_mean = known_prediction
     agent.learn(300, FakeRecorder())
+    assert all(rewarded)
     rows = agent.diagnostics
     assert len(rows) == agent.wm_updates // 3 > 2
     assert [r["world_model_updates"] for r in rows] == [3 * (i + 1) for i in range(len(rows))]
