@@ -176,6 +176,28 @@ def test_the_shipped_run_folders_are_valid():
         assert runs and not problems, (folder, problems)
 
 
+# the studies shipped whole (chapter 4: its rerun's seed 4 is still being made; chapter 6: its DreamerV2 runs)
+COMPLETE = ("novgrid", "exploration-calibration")
+
+
+def test_the_shipped_runs_are_runs_of_their_presets():
+    """``make reproduce`` on shipped data trains only what is missing: every stored run is a spec of its folder's
+    preset (a run whose spec has left the preset is stale, and would be shown beside runs it does not match), and
+    the complete studies hold their whole sweep (the continuous task of chapter 4's small preset once changed
+    without its runs)."""
+    root = Path(__file__).resolve().parent.parent / "data" / "runs"
+    for folder in sorted(root.glob("*/*")):
+        experiment, scale = folder.parent.name, folder.name
+        preset = {s.run_id: s.spec_hash for s in sweep(experiment, scale)}
+        stored = {p.stem: json.loads(p.read_text())["spec_hash"] for p in folder.glob("*.json")
+                  if not p.name.startswith(".")}
+        stale = sorted(run_id for run_id, spec_hash in stored.items() if preset.get(run_id) != spec_hash)
+        assert not stale, f"{folder}: runs that are not the {scale} preset's: {stale[:5]} ({len(stale)} in all)"
+        if experiment in COMPLETE:
+            missing = sorted(set(preset) - set(stored))
+            assert not missing, f"{folder}: the preset's runs not stored: {missing[:5]} ({len(missing)} in all)"
+
+
 # ------------------------------------------------------------------------------------------------ resume
 @pytest.fixture
 def fake_training(monkeypatch):
