@@ -6,6 +6,7 @@ STAMP := $(VENV)/.installed
 
 SCALE ?= small
 WORKERS ?= 2
+TEST_WORKERS ?= 2
 
 .PHONY: setup test bench bench-peers lock clean reproduce site
 
@@ -25,9 +26,11 @@ $(CHROMIUM):
 	apt-get update -qq && apt-get install -y -qq chromium >/dev/null
 
 # pytest (unit, behaviour, smoke end-to-end, site) and nbval on the committed notebooks (cells marked
-# NBVAL_CHECK_OUTPUT are compared with their committed outputs).
+# NBVAL_CHECK_OUTPUT are compared with their committed outputs), split over $(TEST_WORKERS) pytest-xdist workers by
+# the groups conftest.py gives (TEST_WORKERS=0 runs it in one process).
 test: $(STAMP) $(CHROMIUM)
-	$(PY) -m pytest -q --nbval-lax -p no:cacheprovider tests notebooks
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder --nbval-lax -p no:cacheprovider \
+		tests notebooks
 
 # Regenerate every chapter at $(SCALE) from data/runs/, training only the runs that are missing.
 reproduce: $(STAMP)
