@@ -40,7 +40,8 @@ def xdist_group_of(path: Path) -> str:
 def pytest_collection_modifyitems(config, items):
     if "PYTEST_XDIST_WORKER" not in os.environ:  # collected by an xdist worker only
         return
+    group = {item: xdist_group_of(Path(item.path)) for item in items}
     for item in items:
-        item.add_marker(pytest.mark.xdist_group(xdist_group_of(Path(item.path))))
+        item.add_marker(pytest.mark.xdist_group(group[item]))
     # stable, so the nbval cells of a notebook keep their order
-    items.sort(key=lambda item: FIRST.index(g) if (g := xdist_group_of(Path(item.path))) in FIRST else len(FIRST))
+    items.sort(key=lambda item: FIRST.index(group[item]) if group[item] in FIRST else len(FIRST))

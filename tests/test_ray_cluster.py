@@ -34,7 +34,8 @@ from otta_lib.experiments.runner import execute
 NODE_ARGS = {"num_cpus": 1, "object_store_memory": 100 * 2**20}
 SEEDS = [0, 1, 2, 3]
 # A hung sweep (a task neither retried nor failed) is a failure, not a stuck CI job. Generous, because it is a hang
-# guard and not a speed check: beside another xdist worker on a slow 2-core machine the node-removal sweep took 150 s.
+# guard and not a speed check: on a slow 2-core machine beside a sweep the node-removal sweep ran past 150 s serially
+# and took 372 s beside another xdist worker.
 SWEEP_TIMEOUT_S = 480
 POLL_S = 0.05  # a smoke run trains for a second or more, so polling this often never misses one
 TASK_TITLE = f"ray::{execute.__name__}"  # what Ray titles a worker process while it runs the sweep's task
