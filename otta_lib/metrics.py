@@ -206,7 +206,7 @@ def _has_phase(df: pd.DataFrame, phase: str) -> bool:
     before any novelty (only one phase present), which is a legitimate, documented NaN."""
     if not isinstance(phase, str):
         raise ValueError(f"phase must be a string, got {phase!r}")
-    present = set(df["phase"])
+    present = set(df["phase"].unique())  # not set(column): a Python loop over every episode, 6 ms a call
     if phase in present:
         return True
     if len(present) == 1:
@@ -222,7 +222,7 @@ def _select(df: pd.DataFrame, phase: str, episodes: str, eval_mode) -> pd.DataFr
     ev = df[df["eval"]]
     if ev.empty:
         raise ValueError("episodes='eval' but the table has no evaluation episodes (eval == True)")
-    modes = sorted(set(ev["eval_mode"]))
+    modes = sorted(ev["eval_mode"].unique().tolist())
     if eval_mode is None:
         if len(modes) > 1:
             raise ValueError(f"the table holds evaluation episodes of several eval_mode values {modes}: pass eval_mode=")
@@ -1007,7 +1007,7 @@ def run_summary(
     out["transfer_auc_weighting"] = weighting
     # "pre", like converged_source: the source of a single novelty
     out["source_asymptote"] = (asymptotic_performance(table, phase="pre", last_n=last_n, **curve)
-                               if "pre" in set(table["phase"]) else math.nan)
+                               if "pre" in set(table["phase"].unique()) else math.nan)
     for name, ph in (("converged_source", "pre"), ("converged_target", phase)):
         try:
             out[name] = converged(table, ph, converge_threshold, reference=reference, last_n=last_n, **curve)

@@ -100,6 +100,18 @@ def iqm(scores: np.ndarray) -> float:
     return np.mean(part[low:a.size - low])
 
 
+def iqm_per_point(curves: np.ndarray) -> np.ndarray:
+    """The IQM at each point of ``(..., points)`` curves, over all leading axes (runs, tasks): bit-identical to
+    ``scipy.stats.trim_mean(curves.reshape(-1, points), 0.25, axis=0)`` without its per-call inspection, for the
+    same reason as :func:`iqm` (an IQM curve's bootstrap calls it once per resample: 90% of the time of each
+    curve, 1.4 ms of 1.6 ms a call)."""
+    a = np.asarray(curves, dtype=float)
+    a = a.reshape(-1, a.shape[-1])
+    low = int(0.25 * a.shape[0])
+    part = np.partition(a, (low, a.shape[0] - low - 1), axis=0)
+    return np.mean(part[low:a.shape[0] - low], axis=0)
+
+
 METRICS: dict[str, Callable[[np.ndarray], float]] = {
     "iqm": iqm,
     "mean": rly_metrics.aggregate_mean,
@@ -341,15 +353,9 @@ def iqm_curve(
         if x.size != n_points:
             raise ValueError(f"steps has {x.size} values but the curves of {algo!r} have {n_points} points")
 
-        def func(s):
-            # IQM per point over runs x tasks, vectorised (the same trim_mean rliable's aggregate_iqm uses)
-            from scipy.stats import trim_mean
-
-            return trim_mean(s.reshape(-1, s.shape[-1]), 0.25, axis=0)
-
         with _seeded(seed):
             point, interval = rly.get_interval_estimates(
-                {algo: arr}, func, reps=int(reps), confidence_interval_size=confidence)
+                {algo: arr}, iqm_per_point, reps=int(reps), confidence_interval_size=confidence)
         lo, hi = (interval[algo][0], interval[algo][1]) if arr.shape[0] >= min_runs else (np.nan, np.nan)
         frames.append(pd.DataFrame(dict(algorithm=algo, step=x, estimate=point[algo], ci_low=lo, ci_high=hi)))
     return pd.concat(frames, ignore_index=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import tempfile
 from dataclasses import replace
 
 import pandas as pd
@@ -23,6 +24,17 @@ def smoke_table():
 def test_same_spec_same_table(smoke_table):
     again = train(SMOKE, progress=False)
     pd.testing.assert_frame_equal(smoke_table.drop(columns="wall_s"), again.drop(columns="wall_s"))
+
+
+@pytest.mark.parametrize("agent", ["ppo", "rnd", "worldcloner"])  # each SB3 model class the families build
+def test_a_run_leaves_no_sb3_log_folder_in_the_temp_dir(agent, tmp_path, monkeypatch):
+    """SB3's default logger makes an empty ``SB3-<date>`` folder in the temp dir on every ``learn`` call."""
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    spec = next(s for s in sweep("worldcloner" if agent == "worldcloner" else "exploration", "smoke", agents=[agent])
+                if s.novelty == "DoorKeyChange")
+    assert run(spec, tmp_path / "out", progress=False) == "finished"
+    assert sorted(p.name for p in (tmp_path / "tmp").glob("SB3-*")) == []
 
 
 def test_same_spec_same_table_where_the_table_shows_what_the_agent_does():
@@ -177,15 +189,26 @@ def test_a_runs_manifest_records_the_agent_configuration_it_resolved_to(tmp_path
     assert storage.is_finished(tmp_path, SMOKE)
 
 
-def test_serial_and_process_executors_write_the_same_shards(tmp_path):
-    specs = sweep("novgrid", "smoke")
-    executors.run_sweep(specs, tmp_path / "serial", executor="serial", progress=False)
-    report = executors.run_sweep(specs, tmp_path / "process", executor="process", workers=2, progress=False)
-    assert not report.failed
+@pytest.fixture(scope="module")
+def serial_sweep(tmp_path_factory):
+    """The novgrid smoke sweep run by the serial executor: ``(specs, its folder)``, the others' reference."""
+    specs, out_dir = sweep("novgrid", "smoke"), tmp_path_factory.mktemp("serial")
+    assert not executors.run_sweep(specs, out_dir, executor="serial", progress=False).failed
+    return specs, out_dir
+
+
+def _assert_same_shards(specs, expected_dir, out_dir):
     for spec in specs:
-        a = storage.read_shard(storage.shard_path(tmp_path / "serial", spec.run_id))
-        b = storage.read_shard(storage.shard_path(tmp_path / "process", spec.run_id))
+        a = storage.read_shard(storage.shard_path(expected_dir, spec.run_id))
+        b = storage.read_shard(storage.shard_path(out_dir, spec.run_id))
         pd.testing.assert_frame_equal(a.drop(columns="wall_s"), b.drop(columns="wall_s"))
+
+
+def test_serial_and_process_executors_write_the_same_shards(serial_sweep, tmp_path):
+    specs, serial_dir = serial_sweep
+    report = executors.run_sweep(specs, tmp_path, executor="process", workers=2, progress=False)
+    assert not report.failed
+    _assert_same_shards(specs, serial_dir, tmp_path)
 
 
 def test_corrupt_and_incomplete_shards_are_named(tmp_path, smoke_table):
@@ -199,17 +222,13 @@ def test_corrupt_and_incomplete_shards_are_named(tmp_path, smoke_table):
         storage.read_shard(partial)
 
 
-def test_ray_executor_writes_the_same_shards_as_serial(tmp_path):
+def test_ray_executor_writes_the_same_shards_as_serial(serial_sweep, tmp_path):
     import ray
 
-    specs = sweep("novgrid", "smoke")
-    executors.run_sweep(specs, tmp_path / "serial", executor="serial", progress=False)
+    specs, serial_dir = serial_sweep
     try:
-        report = executors.run_sweep(specs, tmp_path / "ray", executor="ray", workers=2, progress=False)
+        report = executors.run_sweep(specs, tmp_path, executor="ray", workers=2, progress=False)
     finally:
         ray.shutdown()
     assert not report.failed
-    for spec in specs:
-        a = storage.read_shard(storage.shard_path(tmp_path / "serial", spec.run_id))
-        b = storage.read_shard(storage.shard_path(tmp_path / "ray", spec.run_id))
-        pd.testing.assert_frame_equal(a.drop(columns="wall_s"), b.drop(columns="wall_s"))
+    _assert_same_shards(specs, serial_dir, tmp_path)

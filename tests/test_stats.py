@@ -376,3 +376,13 @@ def test_iqm_is_rliables_bit_for_bit(shape):
         assert S.iqm(scores) == rly_metrics.aggregate_iqm(scores)
     assert np.isnan(S.iqm(np.array([[1.0], [np.nan], [2.0]])))
     assert np.isnan(rly_metrics.aggregate_iqm(np.array([[1.0], [np.nan], [2.0]])))
+
+
+@pytest.mark.parametrize("shape", [(1, 4), (2, 3), (3, 5), (5, 101), (7, 3, 6), (10, 2, 9)])
+def test_iqm_per_point_is_scipys_trim_mean_bit_for_bit(shape):
+    rng = np.random.default_rng(sum(shape))
+    for curves in (rng.normal(size=shape), rng.integers(0, 3, size=shape),  # ties
+                   np.round(rng.random(size=shape), 1), rng.exponential(size=shape) * 1e5):
+        expected = trim_mean(curves.reshape(-1, shape[-1]), 0.25, axis=0)
+        assert np.array_equal(S.iqm_per_point(curves), expected)
+

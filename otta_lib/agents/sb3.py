@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.logger import Logger
 
 
 class _Recording(BaseCallback):
@@ -26,9 +27,13 @@ class SB3Agent:
     ``policy_updates`` counts gradient steps: SB3 counts epochs in ``_n_updates`` and each epoch is
     ``minibatches_per_epoch`` minibatches; a model whose minibatch count varies (WorldCloner's mixed buffers)
     counts them itself in ``gradient_steps``.
+
+    The model logs nowhere: left to itself, every ``learn`` call makes an empty ``SB3-<date>`` folder in the
+    system's temp directory (SB3's default logger), a thousand of them per sweep.
     """
 
     def __init__(self, model, venv, minibatches_per_epoch: int, callbacks=()):
+        model.set_logger(Logger(folder=None, output_formats=[]))
         self.model, self.venv = model, venv
         self.minibatches_per_epoch = minibatches_per_epoch
         self.callbacks = list(callbacks)

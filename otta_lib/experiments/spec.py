@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass, field
 
 from otta_lib.agents import BASELINE, agent_names, get_family
@@ -80,10 +81,7 @@ class RunSpec:
                 raise ValueError(f"{self.novelty!r} is neither a NovGrid nor a NovControl novelty; allowed: "
                                  f"{sorted(NOVGRID_NOVELTIES)} or {list(CONTROL_NOVELTIES)}") from None
             object.__setattr__(self, "env", self.env or novelty.default_env)
-            # Builds the env once: checks the base env's name and size and that the novelty applies to it in
-            # every phase (NovGrid's own check), e.g. LavaProof needs lava, DoorKeyChange a locked door.
-            make_novgrid_env(self.novelty, self.env, self.size, injection_step=self.pre_steps,
-                             **({} if self.max_episode_steps is None else {"max_steps": self.max_episode_steps}))
+            _check_novgrid_task(self.novelty, self.env, self.size, self.pre_steps, self.max_episode_steps)
         if self.agent not in AGENTS:
             raise ValueError(f"unknown agent {self.agent!r}; allowed: {list(AGENTS)}")
         get_family(self.agent).check(self)  # can the agent run this task at all
@@ -126,3 +124,17 @@ class RunSpec:
     @classmethod
     def from_dict(cls, values: dict) -> "RunSpec":
         return cls(**values)
+
+
+@functools.lru_cache(maxsize=1024)
+def _check_novgrid_task(novelty: str, env: str, size: int | None, injection_step: int,
+                        max_steps: int | None) -> None:
+    """Build the env once: checks the base env's name and size and that the novelty applies to it in every phase
+    (NovGrid's own check), e.g. LavaProof needs lava, DoorKeyChange a locked door; raises if not.
+
+    Cached, because a sweep repeats the same few tasks over every agent and seed, and each build takes about
+    5 ms (a chapter-4 sweep of 280 specs spent 1.3 of its 1.4 s here). A failing check raises and is not cached.
+    """
+    make_novgrid_env(novelty, env, size, injection_step=injection_step,
+                     **({} if max_steps is None else {"max_steps": max_steps}))
+

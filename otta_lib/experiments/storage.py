@@ -52,7 +52,7 @@ def validate_table(table: pd.DataFrame, source: str) -> pd.DataFrame:
     for column, dtype in COLUMNS.items():
         if dtype != "object" and str(table[column].dtype) != dtype:
             raise ValueError(f"{source}: column {column!r} has dtype {table[column].dtype}, expected {dtype}")
-    bad_phase = set(table["phase"]) - {"pre", "post"} - {f"post{k}" for k in range(1, 100)}
+    bad_phase = set(table["phase"].unique()) - {"pre", "post"} - {f"post{k}" for k in range(1, 100)}
     if bad_phase:
         raise ValueError(f"{source}: unknown phases {sorted(bad_phase)}; allowed: 'pre', 'post', 'post1'...")
     if (table["env_step"] < 0).any() or (table["length"] < 0).any():
@@ -208,13 +208,13 @@ def _check_run(out_dir: Path, run_id: str, spec_hash: str | None = None, agent_c
         table = read_shard(shard_file)
     except ValueError as err:
         return None, (shard_file, str(err).removeprefix(f"{shard_file}: "))
-    ids = sorted(set(table["run_id"]))
+    ids = sorted(table["run_id"].unique().tolist())  # unique(): not a Python loop over every episode
     if ids != [run_id]:
         return None, (shard_file, f"run_id column holds {ids}, not its file name's {run_id!r}")
     if len(table) != manifest.get("episodes"):
         return None, (shard_file, f"{len(table)} episodes, its manifest says {manifest.get('episodes')!r}")
     for column in ("experiment", "scale", "seed", "agent", "novelty"):
-        values = sorted(set(table[column]))
+        values = sorted(table[column].unique().tolist())
         if values != [spec.get(column)]:
             return None, (shard_file, f"{column} column holds {values}, its manifest's spec says "
                                       f"{spec.get(column)!r}")
