@@ -189,6 +189,38 @@ def test_a_runs_manifest_records_the_agent_configuration_it_resolved_to(tmp_path
     assert storage.is_finished(tmp_path, SMOKE)
 
 
+def test_a_run_made_with_another_calibrated_beta_is_not_finished(tmp_path, monkeypatch):
+    # The agent config holds an exploration method's settings as given; the β it resolves at build is a module
+    # constant that only the manifest's resolved configuration sees.
+    from otta_lib.agents.exploration import intrinsic
+
+    spec = next(s for s in sweep("exploration", "smoke", agents=["rnd"]) if s.novelty == "DoorKeyChange")
+    assert run(spec, tmp_path, progress=False) == "finished"
+    manifest = storage.read_manifest(tmp_path, spec.run_id)
+    resolved = manifest["resolved_config"]
+    assert (resolved["beta"], resolved["normalise"]) == (intrinsic.CALIBRATED_BETA, "running")
+    assert resolved["method"]["beta_preset"] == "calibrated" and "latent_dim" in resolved["method"]
+    assert manifest["resolved_config_hash"] == storage.hash_spec(resolved)
+    assert storage.is_finished(tmp_path, spec)
+
+    monkeypatch.setattr(intrinsic, "CALIBRATED_BETA", 2 * intrinsic.CALIBRATED_BETA)
+    assert storage.agent_config_record(spec) == manifest["agent_config"]  # what the old check could see
+    assert "finished with another resolved configuration" in storage.run_problem(tmp_path, spec)
+    # a manifest from before the field existed is taken as it is; one whose hash is not its record's is not
+    table = storage.read_shard(storage.shard_path(tmp_path, spec.run_id))
+    legacy = {k: v for k, v in manifest.items() if not k.startswith("resolved_config")}
+    storage.write_result(tmp_path, spec.run_id, table, legacy)
+    assert storage.is_finished(tmp_path, spec)
+    storage.write_result(tmp_path, spec.run_id, table, {**manifest, "resolved_config_hash": "0" * 16})
+    assert "is not the hash of its own resolved_config" in storage.run_problem(tmp_path, spec)
+
+
+def test_a_family_that_resolves_nothing_at_build_records_an_empty_resolved_config():
+    assert storage.resolved_config_record(SMOKE) == {}  # plain PPO: its config dataclass is all it builds from
+    ppo = next(s for s in sweep("exploration", "smoke", agents=["ppo"]) if s.novelty == "DoorKeyChange")
+    assert storage.resolved_config_record(ppo) == {}
+
+
 @pytest.fixture(scope="module")
 def serial_sweep(tmp_path_factory):
     """The novgrid smoke sweep run by the serial executor: ``(specs, its folder)``, the others' reference."""

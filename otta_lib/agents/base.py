@@ -84,7 +84,8 @@ class AgentFamily:
     ``spec.agent_kwargs``, with defaults that may depend on the task and scale; unknown keys are an error naming
     the allowed ones), ``check(spec)`` (a ValueError if the agent cannot run the spec's
     task), ``build(spec, config)`` (an :class:`Agent` with its training envs) and ``make_eval_env(spec, config)``
-    (the evaluation env, with the observation the agent learns from).
+    (the evaluation env, with the observation the agent learns from); optionally ``resolved_config(spec, config)``
+    (see :meth:`resolved_config`).
     """
 
     name: str
@@ -105,3 +106,10 @@ class AgentFamily:
 
     def make_eval_env(self, spec, config):
         return self._module().make_eval_env(spec, config)
+
+    def resolved_config(self, spec, config) -> dict:
+        """What ``build`` resolves beyond ``config`` (defaults it looks up when it builds the agent, such as chapter
+        4's calibrated β), as a dict the run's manifest records: the module's ``resolved_config(spec, config)``,
+        or ``{}`` for a family whose config dataclass holds everything it builds from."""
+        hook = getattr(self._module(), "resolved_config", None)
+        return {} if hook is None else hook(spec, config)

@@ -60,9 +60,10 @@ def execute(spec: RunSpec, progress: bool = True, checkpoint_dir=None) -> tuple[
     (the sweep's driver, even on a Ray cluster) writes it with :func:`storage.write_result`.
     """
     start = time.perf_counter()
-    agent_config = storage.agent_config_record(spec)
+    agent_config, resolved_config = storage.agent_config_record(spec), storage.resolved_config_record(spec)
     manifest = {"run_id": spec.run_id, "spec": spec.as_dict(), "spec_hash": spec.spec_hash,
                 "agent_config": agent_config, "agent_config_hash": storage.hash_spec(agent_config),
+                "resolved_config": resolved_config, "resolved_config_hash": storage.hash_spec(resolved_config),
                 "seeding": seeding.SCHEME, **storage.provenance()}
     try:
         checkpoint = None if checkpoint_dir is None else \

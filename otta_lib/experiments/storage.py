@@ -11,8 +11,10 @@ else is an error that names every bad file and why; nothing is silently skipped 
 
 A resuming sweep also refuses a run whose manifest records an ``agent_config_hash`` other than the one its spec
 resolves to today (:func:`agent_config_record`): the spec hash sees ``agent_kwargs`` but not the family's
-presets, so a changed preset (say DreamerV2's ``small`` discount) would otherwise keep the old runs. Manifests
-written before the field existed carry no such hash and are taken as they are.
+presets, so a changed preset (say DreamerV2's ``small`` discount) would otherwise keep the old runs. Likewise a
+``resolved_config_hash`` (:func:`resolved_config_record`): what the family resolves only when it builds the agent
+(chapter 4's method defaults and calibrated β). Manifests written before a field existed carry no such hash and
+are taken as they are.
 """
 
 from __future__ import annotations
@@ -121,10 +123,20 @@ def agent_config_record(spec) -> dict:
     manifest's ``agent_config`` holds; its :func:`hash_spec` is the manifest's ``agent_config_hash``).
 
     Values JSON cannot hold are written as their ``repr``. What a family leaves out of its config dataclass is
-    not seen (chapter 4's exploration methods resolve their own defaults, e.g. the calibrated β, when built).
+    not seen here but in :func:`resolved_config_record` (chapter 4's exploration methods resolve their own
+    defaults, e.g. the calibrated β, when built).
     """
     config = spec.agent_config()
     values = dataclasses.asdict(config) if dataclasses.is_dataclass(config) else {"repr": repr(config)}
+    return json.loads(json.dumps(values, sort_keys=True, default=repr))
+
+
+def resolved_config_record(spec) -> dict:
+    """What the spec's family resolves now when it builds the agent, beyond :func:`agent_config_record`, as plain
+    JSON (a manifest's ``resolved_config``; its :func:`hash_spec` is the manifest's ``resolved_config_hash``)."""
+    from otta_lib.agents import get_family
+
+    values = get_family(spec.agent).resolved_config(spec, spec.agent_config())
     return json.loads(json.dumps(values, sort_keys=True, default=repr))
 
 
@@ -170,13 +182,21 @@ def folder_scope(out_dir) -> tuple[str | None, str | None]:
     return experiment, scale
 
 
-def _check_run(out_dir: Path, run_id: str, spec_hash: str | None = None, agent_config_hash: str | None = None
-               ) -> tuple[pd.DataFrame | None, tuple[Path, str] | None]:
+_CHANGED = {  # why a run made with another configuration than its spec resolves to now is refused
+    "agent_config": "finished with another agent configuration (hash {recorded}; the spec resolves to {now} now: "
+                    "a preset of its family changed)",
+    "resolved_config": "finished with another resolved configuration (hash {recorded}; the spec builds with {now} "
+                       "now: a default its family resolves at build changed, e.g. a method's β)",
+}
+
+
+def _check_run(out_dir: Path, run_id: str, spec_hash: str | None = None, agent_config_hash: str | None = None,
+               resolved_config_hash: str | None = None) -> tuple[pd.DataFrame | None, tuple[Path, str] | None]:
     """``(table, None)`` for a valid run, else ``(None, (the bad file, why))``.
 
     ``spec_hash``, when given, is the hash the run must have been made for (a resuming sweep's spec), and
-    ``agent_config_hash`` the hash of the agent configuration that spec resolves to now; a manifest that records
-    another one is refused (one that records none predates the field and is not).
+    ``agent_config_hash`` and ``resolved_config_hash`` the hashes of the configuration that spec resolves to now;
+    a manifest that records another one is refused (one that records none predates the field and is not).
     """
     manifest_file, shard_file = manifest_path(out_dir, run_id), shard_path(out_dir, run_id)
     try:
@@ -194,12 +214,12 @@ def _check_run(out_dir: Path, run_id: str, spec_hash: str | None = None, agent_c
     if spec_hash is not None and manifest["spec_hash"] != spec_hash:
         return None, (manifest_file, f"finished for another spec (hash {manifest['spec_hash']}, this one's is "
                                      f"{spec_hash})")
-    recorded = manifest.get("agent_config_hash")
-    if recorded is not None and recorded != hash_spec(manifest.get("agent_config")):
-        return None, (manifest_file, f"agent_config_hash {recorded!r} is not the hash of its own agent_config")
-    if agent_config_hash is not None and recorded is not None and recorded != agent_config_hash:
-        return None, (manifest_file, f"finished with another agent configuration (hash {recorded}; the spec "
-                                     f"resolves to {agent_config_hash} now: a preset of its family changed)")
+    for field, now in (("agent_config", agent_config_hash), ("resolved_config", resolved_config_hash)):
+        recorded = manifest.get(f"{field}_hash")
+        if recorded is not None and recorded != hash_spec(manifest.get(field)):
+            return None, (manifest_file, f"{field}_hash {recorded!r} is not the hash of its own {field}")
+        if now is not None and recorded is not None and recorded != now:
+            return None, (manifest_file, _CHANGED[field].format(recorded=recorded, now=now))
     if manifest.get("run_id") != run_id:
         return None, (manifest_file, f"run_id {manifest.get('run_id')!r} is not its file name's {run_id!r}")
     if not shard_file.exists():
@@ -223,7 +243,8 @@ def _check_run(out_dir: Path, run_id: str, spec_hash: str | None = None, agent_c
 
 def run_problem(out_dir, spec) -> str | None:
     """Why ``spec`` has no valid finished run in ``out_dir`` (``"missing"`` if nothing is there), or ``None``."""
-    problem = _check_run(Path(out_dir), spec.run_id, spec.spec_hash, hash_spec(agent_config_record(spec)))[1]
+    problem = _check_run(Path(out_dir), spec.run_id, spec.spec_hash, hash_spec(agent_config_record(spec)),
+                         hash_spec(resolved_config_record(spec)))[1]
     return None if problem is None else (problem[1] if problem[1] == "missing" else f"{problem[0].name}: {problem[1]}")
 
 

@@ -6,7 +6,7 @@ settings (its config class in :data:`~otta_lib.agents.exploration.METHODS`); :fu
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import asdict, dataclass, fields
 
 from otta_lib.agents import envs
 from otta_lib.agents.exploration import env_wrappers, make_agent, parse_agent
@@ -32,6 +32,20 @@ def make_config(spec) -> ExplorationAgentConfig:
     settings = {k: v for k, v in agent_kwargs.items() if k in own}
     method.make_config(**settings)  # validates the values
     return ExplorationAgentConfig(PPOConfig.from_dict({k: v for k, v in agent_kwargs.items() if k in ppo}), settings)
+
+
+def resolved_config(spec, config: ExplorationAgentConfig) -> dict:
+    """The method's whole config as ``build`` makes it (every field, defaults included) and, for an intrinsic
+    method, the β and normalisation it resolves from its preset (module constants such as ``CALIBRATED_BETA``,
+    which ``settings`` does not show); ``{}`` for plain PPO."""
+    method = parse_agent(spec.agent)[0]
+    if method.config_class is None:
+        return {}
+    method_config = method.make_config(**config.settings)
+    out = {"method": asdict(method_config)}
+    if hasattr(method_config, "resolved_beta"):
+        out.update(beta=method_config.resolved_beta, normalise=method_config.resolved_normalise)
+    return out
 
 
 def check(spec) -> None:
