@@ -176,8 +176,8 @@ def test_the_shipped_run_folders_are_valid():
         assert runs and not problems, (folder, problems)
 
 
-# the studies shipped whole (chapter 4: its rerun's seed 4 is still being made; chapter 6: its DreamerV2 runs)
-COMPLETE = ("novgrid", "exploration-calibration")
+# the studies shipped whole (not yet chapter 6: its DreamerV2 runs are still being made)
+COMPLETE = ("novgrid", "exploration-calibration", "exploration")
 
 
 def test_the_shipped_runs_are_runs_of_their_presets():
