@@ -165,6 +165,7 @@ def test_v2_small_on_novgrid_takes_the_piloted_rates_and_discount_and_nothing_el
     assert (small.wm_lr, small.actor_lr, small.critic_lr) == pytest.approx(
         tuple(10 * getattr(paper, f) for f in ("wm_lr", "actor_lr", "critic_lr")))   # V2's Atari rates x10
     assert small.gamma == 0.95 and paper.gamma == 0.999
+    assert small.train_ratio == 4.0 and DreamerConfig.v3("small").train_ratio == 8.0  # V2's own, from its pilot
     assert {f: getattr(small, f) for f in V2_SMALL_ATARI} == V2_SMALL_ATARI
     # the rest of V2's algorithm is the paper preset's; only the sizes and the schedule differ
     schedule = ("size", "batch_size", "seq_len", "horizon", "train_ratio", "prefill", "capacity")

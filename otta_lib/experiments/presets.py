@@ -34,7 +34,7 @@ def novgrid_sweep(scale: str) -> list[RunSpec]:
 # Chapter 6: WorldCloner, PPO and DreamerV2 on DoorKeyChange (DoorKey), LavaProof and LavaHurts
 # (LavaShortcutMaze). All agents act in the same number of real envs (3) for the same env steps, WorldCloner adding
 # 2 imagined columns after detection (η = 0.6). ``agent_kwargs`` are PPO's (both PPO agents), ``dreamer_kwargs``
-# DreamerV2's: its size preset of the same name (``small``: train ratio 8, see otta_lib.agents.dreamer.config).
+# DreamerV2's: its size preset of the same name (``small``: train ratio 4, see otta_lib.agents.dreamer.config).
 _WORLDCLONER = {
     "smoke": dict(sizes={"DoorKeyChange": 6, "LavaProof": 6, "LavaHurts": 6},
                   budgets=dict.fromkeys(("DoorKeyChange", "LavaProof", "LavaHurts"), (768, 768)),

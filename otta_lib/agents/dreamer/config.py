@@ -98,7 +98,12 @@ SMALL_SCHEDULE = dict(batch_size=16, seq_len=32, horizon=15, train_ratio=8.0, pr
 #: percentile-normalised returns did not need it (γ 0.997, same pilot task, stable through 200k).
 #: Not a complete fix: in the chapter-6 sweep at γ = 0.95, LavaProof seed 3 learnt the source by ~180k and still
 #: collapsed at ~250k, turning in place, its critic valuing those states at ~0.84 where they are worth 0.
-V2_SMALL_ATARI = dict(wm_lr=2e-3, actor_lr=4e-4, critic_lr=1e-3, gamma=0.95)
+#: Train ratio 4, not the V3 small schedule's 8: at 8 a chapter-6 run took 86 min (LavaProof, 600k steps; ~2 h
+#: projected for DoorKeyChange, 800k) on one core of the slower machines this project gets, past the hour a run may
+#: take; and on LavaProof's source task (data/pilots/dreamer-v2-train-ratio, 300k steps, γ 0.95) ratio 4 learnt and
+#: held the old path on seeds 0, 1 and 3 (by ~220k, ~160k with a dip to 0.75 at 200k, ~100k), where the ratio-8
+#: sweep runs of the same seeds did not learn it (seed 0), held it (1) and collapsed (3). Three seeds: a pilot.
+V2_SMALL_ATARI = dict(wm_lr=2e-3, actor_lr=4e-4, critic_lr=1e-3, gamma=0.95, train_ratio=4.0)
 
 #: The pilot behind the ``small`` preset (see :meth:`DreamerConfig.v2` / ``v3`` docstrings and bench/dreamer.py).
 SMALL_TIMING = (
@@ -262,9 +267,9 @@ class DreamerConfig:
         batch 16×50; train every 16 (Atari) / 5 (DMC) policy steps is train ratio 50 / 160; replay 2e6 steps.
         ``domain`` picks the Atari (discrete) or DMC (continuous) column; ``small`` and ``smoke`` keep V2's
         algorithm with the sizes of the V3 presets of the same name; Atari ``small`` also takes
-        :data:`V2_SMALL_ATARI` (rates x10, γ = 0.95, from pilots: with the published ones it never learnt
-        chapter 6's LavaProof source task, and with γ = 0.99 its critic over-valued never-ending episodes until
-        it collapsed to time-outs).
+        :data:`V2_SMALL_ATARI` (rates x10, γ = 0.95, train ratio 4, from pilots: with the published ones it never
+        learnt chapter 6's LavaProof source task, with γ = 0.99 its critic over-valued never-ending episodes until
+        it collapsed to time-outs, and ratio 4 keeps a run within about an hour on one core).
         """
         if domain not in ("atari", "dmc"):
             raise ValueError(f"unknown DreamerV2 domain {domain!r}; choose 'atari' or 'dmc'")
@@ -281,7 +286,7 @@ class DreamerConfig:
             weight_decay=1e-6,
         )
         sizes = {"smoke": dict(size=SMOKE_SIZE, **SMOKE_SCHEDULE),
-                 "small": dict(size=SMALL_SIZE, **SMALL_SCHEDULE, **(V2_SMALL_ATARI if atari else {})),
+                 "small": dict(size=SMALL_SIZE, **{**SMALL_SCHEDULE, **(V2_SMALL_ATARI if atari else {})}),
                  "paper": dict(size=V2_ATARI_SIZE if atari else V2_DMC_SIZE, batch_size=16, seq_len=50,
                                horizon=15, train_ratio=50.0 if atari else 160.0,
                                prefill=50_000 if atari else 1_000, capacity=2_000_000)}
