@@ -83,11 +83,14 @@ __all__ = [
     "adaptive_frequency",
     "run_summary",
     "curve_on_grid",
+    "prepare",
 ]
 
 REQUIRED_COLUMNS = ("episode", "env_step", "phase", "ret", "length", "policy_updates")
 _STEP_COLUMNS = ("episode", "env_step", "length", "policy_updates")
 _SORT_KEYS = ["eval", "env_step", "episode", "ret"]
+#: Columns that name the run; a prepared table keeps them, so that it still says which run it is.
+_RUN_COLUMNS = ("run_id", "experiment", "env_id", "novelty", "agent", "seed", "scale")
 _PREPARED = "_otta_metrics_prepared"
 
 #: Tr-AUC target-term weightings and the words a table uses for them.
@@ -136,11 +139,30 @@ def _min_periods(window: int, min_periods) -> int:
     return min_periods
 
 
+def prepare(table) -> pd.DataFrame:
+    """Validate one run's episode table and return it sorted, with ``eval``/``eval_mode`` filled in, marked so
+    that every metric here takes it without validating and sorting it again. It keeps the columns the metrics
+    read and those that name the run (``run_id``, ``agent``, ``seed``, ...); others, such as ``wall_s``, are left out.
+
+    Each metric validates the table it is given, which is most of its cost on a long run; compute several
+    metrics of one run from ``prepare(table)`` to pay it once. The mark holds for the very frame returned: a
+    copy, a slice or a concatenation of it is validated afresh. Do not modify the returned frame in place.
+    Raises what every metric raises for a bad table.
+    """
+    df = _prepare(table)
+    if df is table:  # already prepared: the caller's frame, returned as it is
+        return df
+    df.attrs[_PREPARED] = id(df)
+    return df
+
+
 def _prepare(table) -> pd.DataFrame:
-    """Validate one run's episode table and return a sorted copy with ``eval``/``eval_mode`` filled in."""
+    """Validate one run's episode table and return a sorted copy with ``eval``/``eval_mode`` filled in (the
+    frame itself when :func:`prepare` returned it)."""
     if not isinstance(table, pd.DataFrame):
         raise TypeError(f"expected an episode table (pandas.DataFrame), got {type(table).__name__}")
-    if table.attrs.get(_PREPARED) is True:  # run_summary validates once and hands the result to every metric
+    # pandas copies attrs into every frame derived from this one, so the mark names the frame it was set on
+    if table.attrs.get(_PREPARED) == id(table):
         return table
     missing = [c for c in REQUIRED_COLUMNS if c not in table.columns]
     if missing:
@@ -152,7 +174,7 @@ def _prepare(table) -> pd.DataFrame:
             f"episode table holds {table['run_id'].nunique(dropna=False)} runs (column 'run_id'); "
             "these metrics are per run: group by run_id first"
         )
-    cols = list(REQUIRED_COLUMNS) + [c for c in ("eval", "eval_mode") if c in table.columns]
+    cols = list(REQUIRED_COLUMNS) + [c for c in ("eval", "eval_mode", *_RUN_COLUMNS) if c in table.columns]
     df = table[cols].copy()
 
     if "eval" in df.columns:
@@ -182,7 +204,12 @@ def _prepare(table) -> pd.DataFrame:
     if df["phase"].isna().any():
         raise ValueError("column 'phase' has missing values")
     df["phase"] = df["phase"].astype(str)
-    return df.sort_values(_SORT_KEYS, kind="mergesort").reset_index(drop=True)
+    # np.lexsort is stable with its last key first: the order of a mergesort by _SORT_KEYS, without pandas'
+    # per-key factorising (most of the cost of a metric on a long run)
+    order = np.lexsort([df[key].to_numpy() for key in reversed(_SORT_KEYS)])
+    df = df.take(order).reset_index(drop=True)
+    df.attrs.pop(_PREPARED, None)  # a copy of a prepared frame carries its mark, which names that frame
+    return df
 
 
 def _phase_order(df: pd.DataFrame) -> list[str]:
@@ -986,10 +1013,9 @@ def run_summary(
     _check_choice("weighting", weighting, tuple(TRANSFER_AUC_WEIGHTINGS))
     _check_choice("source_level", source_level, SOURCE_LEVELS)
     _check_choice("old_solution", old_solution, _OLD_SOLUTION)
-    out = {c: table[c].iloc[0] for c in ("run_id", "experiment", "env_id", "novelty", "agent", "seed", "scale")
+    out = {c: table[c].iloc[0] for c in _RUN_COLUMNS
            if c in table.columns and len(table)}
-    table = _prepare(table).copy()
-    table.attrs[_PREPARED] = True  # never leaves this function
+    table = prepare(table)
     curve = dict(episodes=episodes, eval_mode=eval_mode)
     eff = dict(phase=phase, threshold=threshold, window=window, last_n=last_n, injection_step=injection_step,
                no_adapt=no_adapt, **curve)

@@ -112,6 +112,20 @@ def iqm_per_point(curves: np.ndarray) -> np.ndarray:
     return np.mean(part[low:a.shape[0] - low], axis=0)
 
 
+def score_distribution(scores: np.ndarray, taus: np.ndarray) -> np.ndarray:
+    """The fraction of all (run, task) ``scores`` above each of ``taus``: rliable's ``score_distributions``
+    (bit-identical: a mean of booleans is an exact count over the same n) in one comparison rather than a
+    ``np.vectorize`` loop over ``taus``, which a profile's bootstrap runs once per resample."""
+    return (np.asarray(scores, dtype=float).reshape(-1, 1) > np.asarray(taus, dtype=float)).mean(axis=0)
+
+
+def average_score_distribution(scores: np.ndarray, taus: np.ndarray) -> np.ndarray:
+    """The fraction of tasks whose mean over runs is above each of ``taus``: rliable's
+    ``average_score_distributions``, vectorised over ``taus`` like :func:`score_distribution`."""
+    task_means = np.mean(np.asarray(scores, dtype=float), axis=0).reshape(-1, 1)
+    return (task_means > np.asarray(taus, dtype=float)).mean(axis=0)
+
+
 METRICS: dict[str, Callable[[np.ndarray], float]] = {
     "iqm": iqm,
     "mean": rly_metrics.aggregate_mean,
@@ -316,8 +330,8 @@ def performance_profile(
         arr = _as_scores(algo, raw, nan_policy)
         with _seeded(seed):
             prof, cis = rly.create_performance_profile(
-                {algo: arr}, tau_arr, use_score_distribution=use_score_distribution, reps=int(reps),
-                confidence_interval_size=confidence)
+                {algo: arr}, tau_arr, reps=int(reps), confidence_interval_size=confidence,
+                custom_profile_func=score_distribution if use_score_distribution else average_score_distribution)
         lo, hi = (cis[algo][0], cis[algo][1]) if arr.shape[0] >= min_runs else (np.nan, np.nan)
         frames.append(pd.DataFrame(dict(algorithm=algo, tau=tau_arr, estimate=np.asarray(prof[algo], float),
                                         ci_low=lo, ci_high=hi)))

@@ -308,6 +308,37 @@ def test_invariant_to_time_shift(t, dstep, depisode, dupdates):
     assert _same(_summary(t), _summary(shifted))
 
 
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(runs(), st.randoms(use_true_random=False))
+def test_prepared_table_gives_every_metric_the_same_value(t, rnd):
+    perm = list(range(len(t)))
+    rnd.shuffle(perm)
+    shuffled = t.iloc[perm].reset_index(drop=True)
+    prepared = M.prepare(shuffled)
+    assert _same(_summary(shuffled), _summary(prepared))
+    # the order of pandas' stable sort by the same keys
+    expected = shuffled.assign(eval=shuffled["eval"].astype(bool)).sort_values(
+        ["eval", "env_step", "episode", "ret"], kind="mergesort")
+    assert prepared["episode"].tolist() == expected["episode"].tolist()
+    assert prepared["ret"].tolist() == expected["ret"].tolist()
+    assert M.prepare(prepared) is prepared
+
+
+def test_a_prepared_mark_holds_only_for_the_frame_it_was_set_on(run):
+    prepared = M.prepare(run)
+    assert M.prepare(run) is not prepared  # the caller's raw frame is never marked
+    # a concatenation carries the mark (pandas copies attrs); the per-run check must still fire
+    other = M.prepare(run.assign(run_id="r1"))
+    with pytest.raises(ValueError, match="holds 2 runs"):
+        M.asymptotic_performance(pd.concat([prepared, other]), phase="post")
+    broken = prepared.copy()
+    broken.loc[3, "ret"] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        M.asymptotic_performance(broken, phase="post")
+    with pytest.raises(ValueError, match="missing required column"):
+        M.asymptotic_performance(prepared.drop(columns="ret"), phase="post")
+
+
 def test_converged_names_an_unknown_phase(run):
     with pytest.raises(ValueError, match="'psot' is not in the table"):
         M.converged(run, "psot")

@@ -96,6 +96,12 @@ def _executing(node) -> list[int]:
     return pids
 
 
+#: Ray starts its workers at nice 15. Beside the suite's other pytest-xdist worker (nice 0) they get about 3% of
+#: a core, and the test that waits on them holds its own worker idle (the Ray tests took 1,200 s of a 2,400 s
+#: suite that way); a sweep's results do not depend on it.
+WORKER_NICENESS = "0"
+
+
 @pytest.fixture(scope="module")
 def cluster():
     """A head and a second node (one CPU each) on 127.0.0.1, torn down after the module's tests.
@@ -104,9 +110,11 @@ def cluster():
     resolving the machine's own: it must be in the environment before the head and the node start, so that
     their processes (and the workers they spawn) inherit it. Ray reads it once, when ``ray`` is first imported,
     so the driver's copy of the flag is set too, in case another test imported ray before this module ran.
+    ``RAY_worker_niceness`` is read by each raylet as it starts (see :data:`WORKER_NICENESS`).
     """
     patch = pytest.MonkeyPatch()
     patch.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    patch.setenv("RAY_worker_niceness", WORKER_NICENESS)
     import ray
     from ray._private import ray_constants
     from ray.cluster_utils import Cluster

@@ -254,9 +254,11 @@ def test_corrupt_and_incomplete_shards_are_named(tmp_path, smoke_table):
         storage.read_shard(partial)
 
 
-def test_ray_executor_writes_the_same_shards_as_serial(serial_sweep, tmp_path):
+def test_ray_executor_writes_the_same_shards_as_serial(serial_sweep, tmp_path, monkeypatch):
     import ray
 
+    # the local cluster's workers at nice 0, not Ray's 15: beside the suite's other worker they would starve
+    monkeypatch.setenv("RAY_worker_niceness", "0")
     specs, serial_dir = serial_sweep
     try:
         report = executors.run_sweep(specs, tmp_path, executor="ray", workers=2, progress=False)

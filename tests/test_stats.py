@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from rliable import library as rly
 from rliable import metrics as rly_metrics
 from scipy.stats import trim_mean
 
@@ -124,6 +125,23 @@ def test_performance_profile(scores):
     assert S.performance_profile(scores, taus, reps=REPS, seed=2).equals(S.performance_profile(scores, taus, reps=REPS, seed=2))
     with pytest.raises(ValueError, match="taus"):
         S.performance_profile(scores, [], reps=REPS)
+
+
+@pytest.mark.parametrize("use_score_distribution", [True, False])
+@pytest.mark.parametrize("shape", [(10, 1), (7, 3), (12, 5)])
+def test_profile_functions_are_rliables_bit_for_bit(shape, use_score_distribution):
+    # ties at a tau included: the comparison is strict in both
+    scores = np.round(np.random.default_rng(4).random(shape), 1)
+    taus = np.linspace(0, 1, 11)
+    ours = (S.score_distribution if use_score_distribution else S.average_score_distribution)(scores, taus)
+    theirs = (rly.score_distributions if use_score_distribution else rly.average_score_distributions)(scores, taus)
+    assert np.array_equal(ours, theirs)
+    df = S.performance_profile({"a": scores}, taus, reps=REPS, use_score_distribution=use_score_distribution)
+    with S._seeded(0):
+        prof, cis = rly.create_performance_profile({"a": scores}, taus, reps=REPS,
+                                                   use_score_distribution=use_score_distribution)
+    assert np.array_equal(df["estimate"], prof["a"])
+    assert np.array_equal(df["ci_low"], cis["a"][0]) and np.array_equal(df["ci_high"], cis["a"][1])
 
 
 def test_iqm_curve():

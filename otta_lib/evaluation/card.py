@@ -69,7 +69,8 @@ def reference_agents(task: SuiteTask, suite: str) -> list[str]:
 
 @dataclass
 class TaskRuns:
-    """One suite task's runs: the agent's (run id -> table) and the references' (run id -> table, agent)."""
+    """One suite task's runs: the agent's (run id -> table) and the references' (run id -> table, agent). The
+    tables are :func:`otta_lib.metrics.prepare`'s, validated once for the several metrics read from each."""
 
     task: SuiteTask
     novelty: str
@@ -144,7 +145,7 @@ def load(data_dir, suite: str, runs_dir) -> Card:
             if template is None or setting(spec) != setting(template):
                 t.excluded[rid] = "the agent's run was made with other settings than the suite's now"
             else:
-                t.agent[rid] = by_run[rid]
+                t.agent[rid] = metrics.prepare(by_run[rid])
         folder = runs_dir / task.study / suite
         t.study_dir = folder
         if not folder.is_dir() or not any(not p.name.startswith(".") for p in folder.glob("*.parquet")):
@@ -160,7 +161,7 @@ def load(data_dir, suite: str, runs_dir) -> Card:
                 if setting(ref_specs[rid]) != setting(first):
                     t.excluded[rid] = "stored with other settings than the suite's"
                     continue
-                t.references[rid], t.reference_agent[rid] = ref, ref["agent"].iat[0]
+                t.references[rid], t.reference_agent[rid] = metrics.prepare(ref), ref["agent"].iat[0]
             missing = [labels().get(a, a) for a in sorted(wanted - set(t.reference_agent.values()))]
             if missing:
                 t.study_note = f"no runs yet of {', '.join(missing)}"
