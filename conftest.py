@@ -9,7 +9,8 @@ worker, as in a serial run. Two kinds of file share a group because they would i
 - ``ray``: the files that start a Ray cluster, so that two clusters never start on one machine at once.
 
 The longest groups are scheduled first (``FIRST``, measured with ``--durations``: the notebooks about 1,100 s of
-a 3,000 s serial run, the smoke pipeline 520 s, Ray 430 s), so that none of them is the last to start; the
+a 3,000 s serial run, the smoke pipeline 520 s, Ray 430 s while its workers ran at Ray's nice 15: see
+``tests/test_ray_cluster.py::WORKER_NICENESS``), so that none of them is the last to start; the
 Makefile passes ``--no-loadscope-reorder`` so that xdist keeps this order. A serial run (no ``-n``) ignores the
 groups and runs in collection order.
 """
