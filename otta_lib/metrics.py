@@ -149,9 +149,7 @@ def prepare(table) -> pd.DataFrame:
     copy, a slice or a concatenation of it is validated afresh. Do not modify the returned frame in place.
     Raises what every metric raises for a bad table.
     """
-    df = _prepare(table)
-    if df is table:  # already prepared: the caller's frame, returned as it is
-        return df
+    df = _prepare(table)  # a frame this returned is returned as it is
     df.attrs[_PREPARED] = id(df)
     return df
 
