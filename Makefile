@@ -13,9 +13,11 @@ TEST_WORKERS ?= 2
 setup: $(STAMP)
 
 # The lock is installed as is (hashes checked, nothing resolved), then the package on top without its deps.
+# --no-compile: pip would byte-compile all ~21,000 modules of the lock, serially (4m46s with it, 2m54s without,
+# measured side by side on this machine); Python compiles the ~3,400 that a run imports on their first import.
 $(STAMP): environment.lock pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --require-hashes --no-deps -r environment.lock
+	$(PY) -m pip install --quiet --require-hashes --no-deps --no-compile -r environment.lock
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
 	$(PY) -m ipykernel install --sys-prefix --name python3 --display-name "Python 3 (otta)" >/dev/null
 	touch $@
@@ -27,8 +29,10 @@ $(CHROMIUM):
 
 # pytest (unit, behaviour, smoke end-to-end, site) and nbval on the committed notebooks (cells marked
 # NBVAL_CHECK_OUTPUT are compared with their committed outputs), split over $(TEST_WORKERS) pytest-xdist workers by
-# the groups conftest.py gives (TEST_WORKERS=0 runs it in one process).
-test: $(STAMP) $(CHROMIUM)
+# the groups conftest.py gives (TEST_WORKERS=0 runs it in one process). The environment and Chromium need nothing
+# of each other (pip downloads from PyPI, apt from Debian), so a fresh machine builds them side by side.
+test:
+	$(MAKE) --no-print-directory -j2 $(STAMP) $(CHROMIUM)
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder --nbval-lax -p no:cacheprovider \
 		tests notebooks
 

@@ -15,9 +15,10 @@ TINY = {"preset": "smoke", "prefill": 100, "train_ratio": 8.0}
 
 
 def tiny(agent="dreamerv3", novelty="DoorKeyChange", **kwargs) -> RunSpec:
-    if novelty.startswith("Cartpole"):  # dm_control episodes are 1,000 steps
+    if novelty.startswith("Cartpole"):  # dm_control episodes are 1,000 steps: a quarter of the replay, whose
+        # 28 updates rather than 118 (41 -> 25 CPU-s) are still updates for these tests of what is stored
         return RunSpec("dreamer-test", novelty, None, 1000, 1000, scale="smoke", agent=agent, n_envs=1,
-                       eval_every=1000, eval_episodes=1, agent_kwargs={**TINY, **kwargs})
+                       eval_every=1000, eval_episodes=1, agent_kwargs={**TINY, "train_ratio": 2.0, **kwargs})
     return RunSpec("dreamer-test", novelty, 6, 300, 300, scale="smoke", agent=agent, n_envs=2, eval_every=300,
                    eval_episodes=1, max_episode_steps=20, agent_kwargs={**TINY, **kwargs})
 
