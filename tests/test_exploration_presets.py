@@ -53,3 +53,20 @@ def test_subset_selection_and_control_specs():
         RunSpec("x", "WalkerThighIncrease", None, 10, 10, agent="worldcloner")
     with pytest.raises(ValueError, match="dm_control episodes have a fixed time limit"):
         RunSpec("x", "CartpolePoleLengthIncrease", None, 10, 10, max_episode_steps=5)
+
+
+def test_smoke_control_task_has_finished_training_episodes_in_both_phases():
+    """dm_control episodes have a fixed length: the injection must fall where every sub-env's episode ends, and
+    the target phase must hold at least one whole episode per sub-env, or its metrics have no episode to read."""
+    from otta_lib.control.registry import make_control_env
+
+    spec = next(s for s in sweep("exploration", "smoke") if s.is_control)
+    env = make_control_env(spec.novelty)
+    env.reset(seed=0)
+    length, done = 0, False
+    while not done:
+        *_, terminated, truncated, _ = env.step(env.action_space.sample())
+        length, done = length + 1, terminated or truncated
+    per_round = spec.n_envs * length
+    assert spec.pre_steps % per_round == 0, (spec.pre_steps, per_round)
+    assert spec.post_steps >= per_round, (spec.post_steps, per_round)

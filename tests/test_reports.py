@@ -6,6 +6,7 @@ repository's notebooks/ or figures/ is written.
 
 from __future__ import annotations
 
+import copy
 import shutil
 import time
 from pathlib import Path
@@ -127,6 +128,25 @@ def test_normalise_notebook_strips_execution_metadata_and_fixes_the_injected_cel
     assert dict(nb.metadata["papermill"]) == {"parameters": {"x": 3, "figures_dir": "../figures"},
                                               "version": "2.7.0"}
     nbformat.validate(nb)
+
+
+def test_normalise_notebook_merges_a_print_the_kernel_split_and_keeps_apart_what_a_figure_separates():
+    """How a kernel splits a cell's prints into stream outputs depends on when it flushed (a timer): two
+    executions under different load must still write the same notebook."""
+    out = nbformat.v4.new_output
+    figure = out("display_data", data={"text/plain": "<Figure>"})
+    split = [out("stream", name="stdout", text="a\n"), out("stream", name="stdout", text="b\n"),
+             out("stream", name="stderr", text="w\n"), figure, out("stream", name="stdout", text="c\n")]
+    whole = [out("stream", name="stdout", text="a\nb\n"), out("stream", name="stderr", text="w\n"), figure,
+             out("stream", name="stdout", text="c\n")]
+    notebooks = []
+    for outputs in (split, whole):
+        nb = nbformat.v4.new_notebook()
+        nb.cells = [nbformat.v4.new_code_cell("print('a'); print('b')", id="c", outputs=copy.deepcopy(outputs))]
+        notebooks.append(nbformat.writes(normalise_notebook(nb)))
+    assert notebooks[0] == notebooks[1]
+    assert [o.get("name") for o in nbformat.reads(notebooks[0], as_version=4).cells[0].outputs] == \
+        ["stdout", "stderr", None, "stdout"]
 
 
 def test_normalise_csv_rounds_noise_away_and_keeps_everything_else(tmp_path):

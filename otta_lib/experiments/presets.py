@@ -92,11 +92,14 @@ def worldcloner_sweep(scale: str) -> list[RunSpec]:
 # CartpoleBalancePoleLengthIncrease at 300k + 250k: in a 3-seed pilot PPO reached a source asymptote of 997-998
 # by 140k-184k steps, dropped to 436-620 at the injection and recovered to 963-998 within 250k. It replaced
 # cartpole swing-up at 100k + 100k, on which no agent learned anything (returns 140-220), with the chapter's rerun.
-# Neither is the thesis's walker task, and the notebook never places them under the walker's numbers.
+# Neither is the thesis's walker task, and the notebook never places them under the walker's numbers. At smoke,
+# cartpole runs 2,000 + 2,000 steps: in 2 envs, two 1,000-step episodes per phase, the injection on an episode
+# boundary (at 2,048 the second pair straddles it and counts as source episodes, leaving the target phase none,
+# on which notebook 02 stops): 8,096 steps of training and evaluation a run instead of 14,192 at 4,096 + 4,096.
 _EXPLORATION = {
     "smoke": dict(tasks={"DoorKeyChange": ("TwoKeyDoorKey", 6, 512, 512), "LavaNotSafe": ("LavaMaze", 7, 512, 512),
                          "LavaProof": ("LavaMaze", 7, 512, 512), "CrossingBarrier": ("SimpleCrossing", 7, 512, 512),
-                         "CartpolePoleLengthIncrease": (None, None, 4096, 4096)},
+                         "CartpolePoleLengthIncrease": (None, None, 2000, 2000)},
                   n_envs=2, eval_every=512, eval_episodes=1, max_episode_steps=40,
                   agent_kwargs={"n_steps": 64, "batch_size": 64, "n_epochs": 1}, seeds=(0,)),
     "small": dict(tasks={"DoorKeyChange": ("TwoKeyDoorKey", 6, 400_000, 200_000),
