@@ -67,6 +67,7 @@ def test_smoke_control_task_has_finished_training_episodes_in_both_phases():
     while not done:
         *_, terminated, truncated, _ = env.step(env.action_space.sample())
         length, done = length + 1, terminated or truncated
+    env.close()
     per_round = spec.n_envs * length
     assert spec.pre_steps % per_round == 0, (spec.pre_steps, per_round)
     assert spec.post_steps >= per_round, (spec.post_steps, per_round)
