@@ -125,38 +125,27 @@ def _injected_source(parameters: dict) -> str:
     return translate_parameters("python3", "python", parameters, "Parameters")
 
 
-def _merge_consecutive_streams(outputs: list) -> list:
-    """``outputs`` with each run of stream outputs of one name (stdout, stderr) as one output; streams apart
-    from each other (a figure between them) stay apart, where the reader sees them."""
-    merged = []
-    for output in outputs:
-        last = merged[-1] if merged else None
-        if (output.get("output_type") == "stream" and last is not None and last.get("output_type") == "stream"
-                and last.get("name") == output.get("name")):
-            last["text"] += output["text"]
-        else:
-            merged.append(output)
-    return merged
-
-
 def normalise_notebook(nb, parameters: dict | None = None):
     """Strip what one execution adds that is not a function of the notebook, its data and its parameters.
 
     In place, and returns ``nb`` (an ``nbformat`` notebook papermill executed): drops every cell's
     ``metadata.papermill`` and ``metadata.execution`` (timestamps, durations, status), the timing, paths and
     exception of the notebook-level ``metadata.papermill``, merges a cell's consecutive stream outputs of one
-    name (the kernel flushes prints on a timer, so how a cell's text splits into outputs depends on the machine's
-    load), and gives the injected-parameters cell the fixed id :data:`INJECTED_CELL_ID` (every other cell keeps
-    the id it has in the source notebook). With
-    ``parameters``, the injected-parameters cell and ``metadata.papermill.parameters`` are rewritten to them:
-    the notebook then records the parameters a reader should use (e.g. the real figures folder) rather than
-    the temporary ones it was executed with.
+    name (nbconvert's ``CoalesceStreamsPreprocessor``: the kernel flushes prints on a timer, so how a cell's
+    text splits into outputs depends on the machine's load; streams a figure separates stay apart), and gives
+    the injected-parameters cell the fixed id :data:`INJECTED_CELL_ID` (every other cell keeps the id it has in
+    the source notebook). With ``parameters``, the injected-parameters cell and ``metadata.papermill.parameters``
+    are rewritten to them: the notebook then records the parameters a reader should use (e.g. the real figures
+    folder) rather than the temporary ones it was executed with.
     """
-    for cell in nb.cells:
+    from nbconvert.preprocessors import CoalesceStreamsPreprocessor
+
+    coalesce = CoalesceStreamsPreprocessor()
+    for index, cell in enumerate(nb.cells):
         for key in _VOLATILE_CELL_KEYS:
             cell.metadata.pop(key, None)
         if cell.cell_type == "code":
-            cell.outputs = _merge_consecutive_streams(cell.outputs)
+            coalesce.preprocess_cell(cell, {}, index)
         if "injected-parameters" in cell.metadata.get("tags", []):
             cell["id"] = INJECTED_CELL_ID
             if parameters is not None:

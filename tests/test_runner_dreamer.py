@@ -16,7 +16,7 @@ TINY = {"preset": "smoke", "prefill": 100, "train_ratio": 8.0}
 
 def tiny(agent="dreamerv3", novelty="DoorKeyChange", **kwargs) -> RunSpec:
     if novelty.startswith("Cartpole"):  # dm_control episodes are 1,000 steps: a quarter of the replay, whose
-        # 28 updates rather than 118 (41 -> 25 CPU-s) are still updates for these tests of what is stored
+        # 29 updates rather than 118 (19-21 vs 26-30 CPU-s a run, warm) are still updates for these tests of storage
         return RunSpec("dreamer-test", novelty, None, 1000, 1000, scale="smoke", agent=agent, n_envs=1,
                        eval_every=1000, eval_episodes=1, agent_kwargs={**TINY, "train_ratio": 2.0, **kwargs})
     return RunSpec("dreamer-test", novelty, 6, 300, 300, scale="smoke", agent=agent, n_envs=2, eval_every=300,
