@@ -112,6 +112,14 @@ def iqm_per_point(curves: np.ndarray) -> np.ndarray:
     return np.mean(part[low:a.shape[0] - low], axis=0)
 
 
+def _iqm_per_point_of_each(resamples: np.ndarray) -> np.ndarray:
+    """:func:`iqm_per_point` of each ``resamples[i]``, ``(resamples, points)`` (bit-identical per row)."""
+    a = resamples.reshape(resamples.shape[0], -1, resamples.shape[-1])
+    low = int(0.25 * a.shape[1])
+    part = np.partition(a, (low, a.shape[1] - low - 1), axis=1)
+    return np.mean(part[:, low:a.shape[1] - low], axis=1)
+
+
 def score_distribution(scores: np.ndarray, taus: np.ndarray) -> np.ndarray:
     """The fraction of all (run, task) ``scores`` above each of ``taus``: rliable's ``score_distributions``
     (bit-identical: a mean of booleans is an exact count over the same n) in one comparison rather than a
@@ -130,6 +138,22 @@ METRICS: dict[str, Callable[[np.ndarray], float]] = {
     "iqm": iqm,
     "mean": rly_metrics.aggregate_mean,
     "median": rly_metrics.aggregate_median,
+}
+
+
+def _iqm_of_each(resamples: np.ndarray) -> np.ndarray:
+    """:func:`iqm` of each ``resamples[i]`` (the same partition, slice and mean per row: bit-identical)."""
+    a = resamples.reshape(resamples.shape[0], -1)
+    low = int(0.25 * a.shape[1])
+    part = np.partition(a, (low, a.shape[1] - low - 1), axis=1)
+    return np.mean(part[:, low:a.shape[1] - low], axis=1)
+
+
+#: :data:`METRICS`, each computed for a stack of resamples ``(resamples, runs, tasks)`` at once.
+_METRICS_OF_EACH: dict[str, Callable[[np.ndarray], np.ndarray]] = {
+    "iqm": _iqm_of_each,
+    "mean": lambda r: np.mean(np.mean(r, axis=1), axis=1),
+    "median": lambda r: np.median(np.mean(r, axis=1), axis=1),
 }
 
 
@@ -212,6 +236,52 @@ def _poi(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.mean(gt + 0.5 * eq))
 
 
+def _poi_of_each(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """:func:`_poi` of each pair of resamples ``(x[i], y[i])`` (exact counts, then the same mean over tasks)."""
+    gt = (x[:, :, None, :] > y[:, None, :, :]).mean(axis=(1, 2))
+    eq = (x[:, :, None, :] == y[:, None, :, :]).mean(axis=(1, 2))
+    return np.mean(gt + 0.5 * eq, axis=1)
+
+
+#: Resamples drawn and evaluated together: bounds the memory of a block (P(X > Y) compares every pair of runs).
+_BLOCK = 500
+
+
+def _percentile_interval(arrays: Sequence[np.ndarray], statistic_of_each, reps: int, confidence: float) -> np.ndarray:
+    """rliable's stratified-bootstrap percentile interval, ``(2, k)``, with every resample evaluated at once.
+
+    Bit-identical to ``rly.get_interval_estimates`` (``method="percentile"``, no task bootstrap; one array:
+    ``StratifiedBootstrap``, several: ``StratifiedIndependentBootstrap``) from the same numpy global state,
+    which tests/test_stats.py checks against rliable for every statistic here. Per resample rliable draws each
+    array's run indices in turn with ``np.random.choice(runs, array.shape)``, which is the legacy generator's
+    ``randint(0, runs, shape)``; one ``randint`` with per-element bounds consumes the stream in the same order.
+    arch then takes ``np.percentile`` of each statistic at 100·α and 100·(1-α), α = (1 - confidence) / 2.
+    rliable calls the statistic once per resample from Python (about 0.3 ms each): that loop was most of every
+    notebook's aggregation time here, and would be 25x more at the paper's 50,000 resamples.
+
+    ``statistic_of_each`` takes the resampled arrays, each with a leading resample axis, and returns
+    ``(resamples,)`` or ``(resamples, k)``.
+    """
+    sizes = [int(np.prod(a.shape)) for a in arrays]
+    high = np.concatenate([np.full(size, a.shape[0]) for a, size in zip(arrays, sizes)])
+    # the columns a run index selects from: each task (and point) keeps its own, as rliable's strata do
+    strata = [np.ix_(*[np.arange(n) for n in a.shape[1:]]) if a.ndim > 1 else () for a in arrays]
+    values = []
+    for start in range(0, reps, _BLOCK):
+        block = min(_BLOCK, reps - start)
+        drawn = np.random.randint(0, np.broadcast_to(high, (block, high.size)))
+        resampled, offset = [], 0
+        for a, size, cols in zip(arrays, sizes, strata):
+            rows = drawn[:, offset:offset + size].reshape(block, *a.shape)
+            resampled.append(a[(rows, *[c[None] for c in cols])])
+            offset += size
+        values.append(np.asarray(statistic_of_each(*resampled), dtype=float).reshape(block, -1))
+    values = np.concatenate(values)
+    alpha = (1.0 - confidence) / 2
+    return np.array([np.percentile(values[:, i], [100 * alpha, 100 * (1.0 - alpha)])
+                     for i in range(values.shape[1])]).T
+
+
 # --------------------------------------------------------------------------------------------------------------
 # public API
 
@@ -249,20 +319,25 @@ def aggregate(
     def func(x):
         return np.array([f(x) for f in fns])
 
+    def func_of_each(resamples):
+        return np.stack([_METRICS_OF_EACH[m](resamples) for m in metrics], axis=1)
+
     rows = []
     for algo, raw in scores.items():
         arr = _as_scores(algo, raw, nan_policy)
-        with _seeded(seed):
-            point, interval = rly.get_interval_estimates(
-                {algo: arr}, func, method=method, task_bootstrap=task_bootstrap, reps=int(reps),
-                confidence_interval_size=confidence,
-            )
-        enough = arr.shape[0] >= min_runs
+        point = func(arr)
+        interval = np.full((2, len(metrics)), math.nan)
+        if arr.shape[0] >= min_runs:
+            with _seeded(seed):
+                if method == "percentile" and not task_bootstrap:
+                    interval = _percentile_interval([arr], func_of_each, int(reps), confidence)
+                else:
+                    interval = rly.get_interval_estimates(
+                        {algo: arr}, func, method=method, task_bootstrap=task_bootstrap, reps=int(reps),
+                        confidence_interval_size=confidence)[1][algo]
         for j, m in enumerate(metrics):
-            rows.append(dict(algorithm=algo, metric=m, estimate=float(point[algo][j]),
-                             ci_low=float(interval[algo][0, j]) if enough else math.nan,
-                             ci_high=float(interval[algo][1, j]) if enough else math.nan,
-                             n_runs=int(arr.shape[0])))
+            rows.append(dict(algorithm=algo, metric=m, estimate=float(point[j]), ci_low=float(interval[0, j]),
+                             ci_high=float(interval[1, j]), n_runs=int(arr.shape[0])))
     return pd.DataFrame(rows, columns=["algorithm", "metric", "estimate", "ci_low", "ci_high", "n_runs"])
 
 
@@ -294,14 +369,9 @@ def probability_of_improvement(
     if min(xa.shape[0], ya.shape[0]) < min_runs:  # no bootstrap: its interval would not be shown
         return dict(estimate=_poi(xa, ya), ci_low=math.nan, ci_high=math.nan, **counts)
 
-    def func(a, b):
-        return np.array([_poi(a, b)])
-
     with _seeded(seed):
-        point, interval = rly.get_interval_estimates(
-            {"x_vs_y": [xa, ya]}, func, reps=int(reps), confidence_interval_size=confidence)
-    return dict(estimate=float(point["x_vs_y"][0]), ci_low=float(interval["x_vs_y"][0, 0]),
-                ci_high=float(interval["x_vs_y"][1, 0]), **counts)
+        interval = _percentile_interval([xa, ya], _poi_of_each, int(reps), confidence)
+    return dict(estimate=_poi(xa, ya), ci_low=float(interval[0, 0]), ci_high=float(interval[1, 0]), **counts)
 
 
 def performance_profile(
@@ -325,15 +395,21 @@ def performance_profile(
     tau_arr = np.asarray(taus, dtype=float).ravel()
     if tau_arr.size == 0 or not np.isfinite(tau_arr).all():
         raise ValueError(f"taus must be a non-empty sequence of finite numbers, got {taus!r}")
+    profile = score_distribution if use_score_distribution else average_score_distribution
+
+    def profile_of_each(resamples):  # rliable's create_performance_profile: the profile's interval per tau
+        if use_score_distribution:
+            return (resamples.reshape(resamples.shape[0], -1, 1) > tau_arr).mean(axis=1)
+        return (np.mean(resamples, axis=1)[..., None] > tau_arr).mean(axis=1)
+
     frames = []
     for algo, raw in scores.items():
         arr = _as_scores(algo, raw, nan_policy)
-        with _seeded(seed):
-            prof, cis = rly.create_performance_profile(
-                {algo: arr}, tau_arr, reps=int(reps), confidence_interval_size=confidence,
-                custom_profile_func=score_distribution if use_score_distribution else average_score_distribution)
-        lo, hi = (cis[algo][0], cis[algo][1]) if arr.shape[0] >= min_runs else (np.nan, np.nan)
-        frames.append(pd.DataFrame(dict(algorithm=algo, tau=tau_arr, estimate=np.asarray(prof[algo], float),
+        lo = hi = np.nan
+        if arr.shape[0] >= min_runs:
+            with _seeded(seed):
+                lo, hi = _percentile_interval([arr], profile_of_each, int(reps), confidence)
+        frames.append(pd.DataFrame(dict(algorithm=algo, tau=tau_arr, estimate=profile(arr, tau_arr),
                                         ci_low=lo, ci_high=hi)))
     return pd.concat(frames, ignore_index=True)
 
@@ -367,11 +443,12 @@ def iqm_curve(
         if x.size != n_points:
             raise ValueError(f"steps has {x.size} values but the curves of {algo!r} have {n_points} points")
 
-        with _seeded(seed):
-            point, interval = rly.get_interval_estimates(
-                {algo: arr}, iqm_per_point, reps=int(reps), confidence_interval_size=confidence)
-        lo, hi = (interval[algo][0], interval[algo][1]) if arr.shape[0] >= min_runs else (np.nan, np.nan)
-        frames.append(pd.DataFrame(dict(algorithm=algo, step=x, estimate=point[algo], ci_low=lo, ci_high=hi)))
+        lo = hi = np.nan
+        if arr.shape[0] >= min_runs:
+            with _seeded(seed):
+                lo, hi = _percentile_interval([arr], _iqm_per_point_of_each, int(reps), confidence)
+        frames.append(pd.DataFrame(dict(algorithm=algo, step=x, estimate=iqm_per_point(arr), ci_low=lo,
+                                        ci_high=hi)))
     return pd.concat(frames, ignore_index=True)
 
 

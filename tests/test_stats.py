@@ -404,3 +404,71 @@ def test_iqm_per_point_is_scipys_trim_mean_bit_for_bit(shape):
         expected = trim_mean(curves.reshape(-1, shape[-1]), 0.25, axis=0)
         assert np.array_equal(S.iqm_per_point(curves), expected)
 
+
+
+# ------------------------------------------------------------------------ the bootstrap is rliable's, bit for bit
+def _rliable_interval(arrays, func, reps, confidence, seed=0):
+    with S._seeded(seed):
+        _, interval = rly.get_interval_estimates({"a": arrays[0] if len(arrays) == 1 else list(arrays)}, func,
+                                                 reps=reps, confidence_interval_size=confidence)
+    return interval["a"]
+
+
+def _score_cases(shape, seed):
+    rng = np.random.default_rng(seed)
+    return (rng.normal(size=shape), rng.integers(0, 3, size=shape).astype(float),  # ties
+            np.round(rng.random(size=shape), 1), rng.exponential(size=shape) * 1e5)
+
+
+# reps around the block size (a block boundary must not change the stream); one run (every resample the same)
+@pytest.mark.parametrize("reps,confidence", [(1, 0.95), (499, 0.95), (500, 0.9), (1234, 0.95)])
+@pytest.mark.parametrize("shape", [(1, 1), (3, 1), (10, 3), (25, 11)])
+def test_aggregate_intervals_are_rliables_bit_for_bit(shape, reps, confidence):
+    metrics = tuple(S.METRICS)
+    for scores in _score_cases(shape, sum(shape) + reps):
+        ours = S.aggregate({"a": scores}, metrics=metrics, reps=reps, confidence=confidence, min_runs=1)
+        theirs = _rliable_interval([scores], lambda x: np.array([S.METRICS[m](x) for m in metrics]), reps, confidence)
+        assert np.array_equal(ours[["ci_low", "ci_high"]].to_numpy().T, theirs)
+        assert list(ours["estimate"]) == [S.METRICS[m](scores) for m in metrics]
+
+
+@pytest.mark.parametrize("reps", [1, 700])
+@pytest.mark.parametrize("shapes", [((1, 1), (4, 1)), ((5, 3), (5, 3)), ((12, 2), (3, 2)), ((3, 4), (20, 4))])
+def test_probability_of_improvement_intervals_are_rliables_bit_for_bit(shapes, reps):
+    for x, y in zip(_score_cases(shapes[0], reps), _score_cases(shapes[1], reps + 1)):
+        ours = S.probability_of_improvement(x, y, reps=reps, min_runs=1)
+        theirs = _rliable_interval([x, y], lambda a, b: np.array([S._poi(a, b)]), reps, 0.95)
+        assert [ours["ci_low"], ours["ci_high"]] == list(theirs[:, 0])
+        assert ours["estimate"] == pytest.approx(rly_metrics.probability_of_improvement(x, y), abs=1e-12)
+
+
+@pytest.mark.parametrize("reps", [1, 777])
+@pytest.mark.parametrize("shape", [(1, 8), (4, 8), (10, 2, 9)])
+def test_iqm_curve_intervals_are_rliables_bit_for_bit(shape, reps):
+    for curves in _score_cases(shape, reps):
+        ours = S.iqm_curve({"a": curves}, reps=reps, min_runs=1)
+        arr = curves if curves.ndim == 3 else curves[:, None, :]
+        theirs = _rliable_interval([arr], S.iqm_per_point, reps, 0.95)
+        assert np.array_equal(ours[["ci_low", "ci_high"]].to_numpy().T, theirs)
+
+
+@pytest.mark.parametrize("use_score_distribution", [True, False])
+@pytest.mark.parametrize("shape", [(1, 3), (9, 4)])
+def test_profile_intervals_are_rliables_bit_for_bit_at_any_block(shape, use_score_distribution):
+    taus = np.linspace(0, 1, 11)
+    for scores in _score_cases(shape, 5)[1:3]:  # values on the taus: the strict comparison is exercised
+        df = S.performance_profile({"a": scores}, taus, reps=1001, use_score_distribution=use_score_distribution,
+                                   min_runs=1)
+        with S._seeded(0):
+            _, cis = rly.create_performance_profile({"a": scores}, taus, reps=1001,
+                                                    use_score_distribution=use_score_distribution)
+        assert np.array_equal(df[["ci_low", "ci_high"]].to_numpy().T, cis["a"])
+
+
+def test_other_bootstrap_methods_still_go_through_rliable(scores):
+    ours = S.aggregate(scores, metrics=("iqm",), reps=REPS, method="basic")
+    for algo, row in ours.set_index("algorithm").iterrows():
+        with S._seeded(0):
+            _, interval = rly.get_interval_estimates({algo: scores[algo]}, lambda x: np.array([S.iqm(x)]),
+                                                     method="basic", reps=REPS)
+        assert (row["ci_low"], row["ci_high"]) == tuple(interval[algo][:, 0])
