@@ -4,6 +4,12 @@
 the runner as it was before the seam (commit bf4bc3c): PPO, four exploration methods (RND on a grid and on
 dm_control, NoisyNets with its mean-weight evaluation, DIAYN with its skill wrapper, RE3), and WorldCloner both
 learning only and through a freeze, a detection and imagination. The seam must reproduce them bit for bit.
+
+The dm_control run (continuous actions from float32 networks) differs between CPU families: torch's float32
+kernels are chosen by vendor and instruction set, so on an AMD EPYC its first episode's return differs from the
+reference's in the 6th digit and its last by 3%, while every grid run is identical. Its case therefore holds one
+table per CPU family it was made on (``<case>.parquet``, and ``<case>.<family>.parquet``, each written by the
+runner at bf4bc3c on that family), and the seam must match one of them bit for bit.
 """
 
 from __future__ import annotations
@@ -29,8 +35,16 @@ def test_tables_are_bit_identical_to_the_runner_before_the_seam(name):
     case = CASES[name]
     table = runner.train(RunSpec.from_dict(case["spec"]), progress=False)
     attrs = json.loads(json.dumps(table.attrs, default=str))
-    expected = pd.read_parquet(REFERENCE / f"{name}.parquet")
-    pd.testing.assert_frame_equal(table.drop(columns=["wall_s"]).reset_index(drop=True), expected, check_exact=True)
+    got = table.drop(columns=["wall_s"]).reset_index(drop=True)
+    differences = []
+    for path in [REFERENCE / f"{name}.parquet", *sorted(REFERENCE.glob(f"{name}.*.parquet"))]:
+        try:
+            pd.testing.assert_frame_equal(got, pd.read_parquet(path), check_exact=True)
+            break
+        except AssertionError as err:
+            differences.append(f"{path.name}: {err}")
+    else:
+        pytest.fail("the table is none of the runner's before the seam:\n" + "\n".join(differences))
     assert attrs == case["attrs"]
 
 
