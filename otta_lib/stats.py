@@ -265,15 +265,15 @@ def _percentile_interval(arrays: Sequence[np.ndarray], statistic_of_each, reps: 
     sizes = [int(np.prod(a.shape)) for a in arrays]
     high = np.concatenate([np.full(size, a.shape[0]) for a, size in zip(arrays, sizes)])
     # the columns a run index selects from: each task (and point) keeps its own, as rliable's strata do
-    strata = [np.ix_(*[np.arange(n) for n in a.shape[1:]]) if a.ndim > 1 else () for a in arrays]
+    strata = [np.ix_(*[np.arange(n) for n in a.shape[1:]]) for a in arrays]
     values = []
     for start in range(0, reps, _BLOCK):
         block = min(_BLOCK, reps - start)
         drawn = np.random.randint(0, np.broadcast_to(high, (block, high.size)))
         resampled, offset = [], 0
         for a, size, cols in zip(arrays, sizes, strata):
-            rows = drawn[:, offset:offset + size].reshape(block, *a.shape)
-            resampled.append(a[(rows, *[c[None] for c in cols])])
+            runs = drawn[:, offset:offset + size].reshape(block, *a.shape)
+            resampled.append(a[(runs, *cols)])
             offset += size
         values.append(np.asarray(statistic_of_each(*resampled), dtype=float).reshape(block, -1))
     values = np.concatenate(values)
