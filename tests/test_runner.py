@@ -186,7 +186,19 @@ def test_a_runs_manifest_records_the_agent_configuration_it_resolved_to(tmp_path
     manifest = storage.read_manifest(tmp_path, SMOKE.run_id)
     assert manifest["agent_config"] == storage.agent_config_record(SMOKE)
     assert manifest["agent_config_hash"] == storage.hash_spec(manifest["agent_config"])
+    assert manifest["cpu"] == storage.cpu_model()  # a run reproduces bit for bit on its kind of CPU only
     assert storage.is_finished(tmp_path, SMOKE)
+
+
+def test_cpu_model_is_the_first_processors_vendor_and_model(tmp_path, monkeypatch):
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text("processor\t: 0\nvendor_id\t: AuthenticAMD\nmodel\t\t: 1\nmodel name\t: AMD EPYC\n\n"
+                       "processor\t: 1\nvendor_id\t: GenuineIntel\nmodel name\t: Intel Xeon\n")
+    assert storage.cpu_model(cpuinfo) == "AuthenticAMD AMD EPYC"
+    monkeypatch.setattr(storage.platform, "processor", lambda: "arm")
+    assert storage.cpu_model(tmp_path / "missing") == "arm"  # no /proc/cpuinfo (macOS, Windows)
+    monkeypatch.setattr(storage.platform, "processor", lambda: "")
+    assert storage.cpu_model(tmp_path / "missing") is None
 
 
 def test_a_run_made_with_another_calibrated_beta_is_not_finished(tmp_path, monkeypatch):

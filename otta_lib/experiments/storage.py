@@ -385,8 +385,25 @@ class RunClaim:
         self._fd = None
 
 
+def cpu_model(cpuinfo: Path = Path("/proc/cpuinfo")) -> str | None:
+    """The CPU's vendor and model name (Linux's ``cpuinfo``; elsewhere ``platform.processor()``, or None).
+
+    A run is bit-for-bit reproducible for its seed on one kind of CPU only: torch picks its float32 kernels by
+    vendor and instruction set, so a dm_control run's returns differ in the 6th digit within its first episode
+    on an AMD EPYC and an Intel machine, and a long run's learning curve goes its own way."""
+    try:
+        lines = Path(cpuinfo).read_text().splitlines()
+    except OSError:
+        lines = []
+    fields = {}
+    for key, _, value in (line.partition(":") for line in lines):
+        fields.setdefault(key.strip(), value.strip())  # the first processor's
+    described = " ".join(fields[k] for k in ("vendor_id", "model name") if fields.get(k))
+    return described or platform.processor() or None
+
+
 def provenance() -> dict:
-    """Package versions, Python, platform and the git commit, for the manifest."""
+    """Package versions, Python, platform, CPU and the git commit, for the manifest."""
     versions = {}
     for name in _PACKAGES:
         try:
@@ -399,4 +416,4 @@ def provenance() -> dict:
     except (OSError, subprocess.CalledProcessError):
         commit = None
     return {"versions": versions, "python": platform.python_version(), "platform": platform.platform(),
-            "git_commit": commit}
+            "cpu": cpu_model(), "git_commit": commit}
