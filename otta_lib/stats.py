@@ -89,31 +89,31 @@ HIGHER_IS_BETTER: dict[str, bool] = {
 def iqm(scores: np.ndarray) -> float:
     """The interquartile mean over all runs and tasks: rliable's ``aggregate_iqm``, which is
     ``scipy.stats.trim_mean(scores, 0.25, axis=None)``, computed the same way (the same partition, slice and mean,
-    so bit-identical; NaN propagates) but without scipy's per-call signature inspection. That inspection costs
-    about 0.5 ms a call, and a bootstrap calls it once per resample: it was most of the time of every IQM table
-    (2,000 resamples per cell)."""
+    so bit-identical; NaN propagates) but without scipy's per-call signature inspection (about 0.5 ms a call).
+    One kernel serves this and the bootstrap, which takes the IQM of a block of resamples at once."""
     a = np.asarray(scores, dtype=float).ravel()
     if a.size == 0 or np.isnan(a).any():
         return np.float64(np.nan)
-    low = int(0.25 * a.size)
-    part = np.partition(a, (low, a.size - low - 1))
-    return np.mean(part[low:a.size - low])
+    return _iqm_of_each(a[None])[0]
+
+
+def _iqm_of_each(resamples: np.ndarray) -> np.ndarray:
+    """:func:`iqm` of each ``resamples[i]``: each row partitioned, sliced and averaged as a 1-D array would be."""
+    a = resamples.reshape(resamples.shape[0], -1)
+    low = int(0.25 * a.shape[1])
+    part = np.partition(a, (low, a.shape[1] - low - 1), axis=1)
+    return np.mean(part[:, low:a.shape[1] - low], axis=1)
 
 
 def iqm_per_point(curves: np.ndarray) -> np.ndarray:
     """The IQM at each point of ``(..., points)`` curves, over all leading axes (runs, tasks): bit-identical to
-    ``scipy.stats.trim_mean(curves.reshape(-1, points), 0.25, axis=0)`` without its per-call inspection, for the
-    same reason as :func:`iqm` (an IQM curve's bootstrap calls it once per resample: 90% of the time of each
-    curve, 1.4 ms of 1.6 ms a call)."""
-    a = np.asarray(curves, dtype=float)
-    a = a.reshape(-1, a.shape[-1])
-    low = int(0.25 * a.shape[0])
-    part = np.partition(a, (low, a.shape[0] - low - 1), axis=0)
-    return np.mean(part[low:a.shape[0] - low], axis=0)
+    ``scipy.stats.trim_mean(curves.reshape(-1, points), 0.25, axis=0)`` without its per-call inspection, with the
+    kernel an IQM curve's bootstrap applies to a block of resamples at once."""
+    return _iqm_per_point_of_each(np.asarray(curves, dtype=float)[None])[0]
 
 
 def _iqm_per_point_of_each(resamples: np.ndarray) -> np.ndarray:
-    """:func:`iqm_per_point` of each ``resamples[i]``, ``(resamples, points)`` (bit-identical per row)."""
+    """:func:`iqm_per_point` of each ``resamples[i]``, ``(resamples, points)``."""
     a = resamples.reshape(resamples.shape[0], -1, resamples.shape[-1])
     low = int(0.25 * a.shape[1])
     part = np.partition(a, (low, a.shape[1] - low - 1), axis=1)
@@ -139,14 +139,6 @@ METRICS: dict[str, Callable[[np.ndarray], float]] = {
     "mean": rly_metrics.aggregate_mean,
     "median": rly_metrics.aggregate_median,
 }
-
-
-def _iqm_of_each(resamples: np.ndarray) -> np.ndarray:
-    """:func:`iqm` of each ``resamples[i]`` (the same partition, slice and mean per row: bit-identical)."""
-    a = resamples.reshape(resamples.shape[0], -1)
-    low = int(0.25 * a.shape[1])
-    part = np.partition(a, (low, a.shape[1] - low - 1), axis=1)
-    return np.mean(part[:, low:a.shape[1] - low], axis=1)
 
 
 #: :data:`METRICS`, each computed for a stack of resamples ``(resamples, runs, tasks)`` at once.

@@ -7,7 +7,7 @@ learning only and through a freeze, a detection and imagination. The seam must r
 
 The dm_control run (continuous actions from float32 networks) differs between CPU families: torch's float32
 kernels are chosen by vendor and instruction set, so on an AMD EPYC its first episode's return differs from the
-reference's in the 6th digit and its last by 3%, while every grid run is identical. Its case therefore holds one
+reference's in the 7th significant digit and its last by 3%, while every grid run is identical. Its case therefore holds one
 table per CPU family it was made on (``<case>.parquet``, and ``<case>.<family>.parquet``, each written by the
 runner at bf4bc3c on that family), and the seam must match one of them bit for bit.
 """

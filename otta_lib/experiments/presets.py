@@ -118,7 +118,7 @@ _EXPLORATION = {
 }
 # dm_control episodes are 1,000 steps: fewer evaluation episodes; the walker's own setup. At smoke only the
 # injection's evaluation (eval_every 0): a periodic one would fall only where SB3 overshoots the 4,000-step budget
-# (32 rollouts of 2 x 64 = 4,096 steps), two more 1,000-step episodes, about a fifth of a run's CPU.
+# (32 rollouts of 2 x 64 = 4,096 steps), two more 1,000-step episodes: without them a run takes 0.65x the CPU.
 _CONTROL_OVERRIDES = {
     "smoke": {"eval_every": 0, "max_episode_steps": None}, "small": {"eval_every": 50_000, "eval_episodes": 2},
     "paper": {"n_envs": 10, "eval_episodes": 5, "seeds": tuple(range(5))},

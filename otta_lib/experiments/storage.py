@@ -389,8 +389,9 @@ def cpu_model(cpuinfo: Path = Path("/proc/cpuinfo")) -> str | None:
     """The CPU's vendor and model name (Linux's ``cpuinfo``; elsewhere ``platform.processor()``, or None).
 
     A run is bit-for-bit reproducible for its seed on one kind of CPU only: torch picks its float32 kernels by
-    vendor and instruction set, so a dm_control run's returns differ in the 6th digit within its first episode
-    on an AMD EPYC and an Intel machine, and a long run's learning curve goes its own way."""
+    vendor and instruction set, so a dm_control run's returns differ in the 7th significant digit within its first
+    episode between an AMD EPYC and the machine tests/data/agent_seam was made on, and a long run's learning curve
+    goes its own way."""
     try:
         lines = Path(cpuinfo).read_text().splitlines()
     except OSError:
