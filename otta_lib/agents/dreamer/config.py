@@ -99,7 +99,8 @@ SMALL_SCHEDULE = dict(batch_size=16, seq_len=32, horizon=15, train_ratio=8.0, pr
 #: Not a complete fix: in the first chapter-6 sweep at γ = 0.95 (train ratio 8, not shipped), LavaProof seed 3
 #: learnt the source by ~180k and still collapsed at ~250k, turning in place, its critic valuing those states at
 #: ~0.84 where they are worth 0; at ratio 4, LavaHurts seed 1 adapted (0.970 by ~150k after the injection), held it
-#: for ~320k steps and collapsed to time-outs at ~480k, its critic valuing imagined states up to 1.09 throughout.
+#: for ~320k steps and collapsed to time-outs at ~480k, its critic valuing imagined states at 1.04-1.13 (above any
+#: return) through that plateau.
 #: Train ratio 4, not the V3 small schedule's 8: at 8 a chapter-6 run took 86 min (LavaProof, 600k steps; ~2 h
 #: projected for DoorKeyChange, 800k) on one core of the slower machines this project gets, past the hour a run may
 #: take; and on LavaProof's source task (data/pilots/dreamer-v2-train-ratio, 300k steps, γ 0.95) ratio 4 learnt and
