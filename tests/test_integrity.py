@@ -176,8 +176,8 @@ def test_the_shipped_run_folders_are_valid():
         assert runs and not problems, (folder, problems)
 
 
-# the studies shipped whole (not yet chapter 6: its DreamerV2 runs are still being made)
-COMPLETE = ("novgrid", "exploration-calibration", "exploration")
+# the studies shipped whole: every run of their preset is in data/runs
+COMPLETE = ("novgrid", "exploration-calibration", "exploration", "worldcloner")
 
 
 def test_the_shipped_runs_are_runs_of_their_presets():
