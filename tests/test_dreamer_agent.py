@@ -1,6 +1,8 @@
 """Dreamer end to end: the bottleneck seam, learning on toys, determinism, checkpoint kill/resume, and smoke runs
 on NovGrid (vector and pixel observations) and dm_control."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -263,3 +265,34 @@ def test_the_critics_largest_value_is_the_windows_maximum_not_its_mean():
 def test_diagnostics_every_must_be_a_positive_int():
     with pytest.raises(ValueError, match="diagnostics_every must be a positive int"):
         DreamerAgent(vec(Chain), DreamerConfig.v3("smoke"), 0, diagnostics_every=0)
+
+
+def _cartpole_venv():
+    from otta_lib.control.registry import make_control_sb3_vec_env
+
+    return make_control_sb3_vec_env("CartpolePoleLengthIncrease", 2, injection_step=10**9, time_limit=1.0)
+
+
+@pytest.mark.parametrize("make_venv", [lambda: vec(Chain), _cartpole_venv], ids=["discrete", "continuous"])
+def test_the_actor_loss_from_imagination_equals_a_fresh_actor_pass(make_venv):
+    # Imagination caches the actor's entropy (and, for REINFORCE, log-probabilities) from the pass that chose the
+    # actions; the loss and its gradient must be those of a separate pass over the imagined states.
+    agent = DreamerAgent(make_venv(), DreamerConfig.v3("smoke", prefill=64, train_ratio=8.0), 0)
+    agent.learn(80, FakeRecorder())
+    _, batch = agent.replay.sample(agent.config.batch_size, agent.rng)
+    imagined = agent._imagine(*agent._world_model_step(batch)[:3])
+    assert imagined.policy_entropy is not None
+    assert (imagined.policy_logp is not None) == agent.discrete
+
+    def loss_and_grads(b):
+        agent.actor.zero_grad(set_to_none=True)
+        loss, entropy = agent._actor_loss(b)
+        loss.backward(retain_graph=True)
+        return loss.detach(), entropy, [p.grad.clone() for p in agent.actor.parameters()]
+
+    cached = loss_and_grads(imagined)
+    fresh = loss_and_grads(dataclasses.replace(imagined, policy_logp=None, policy_entropy=None))
+    torch.testing.assert_close(cached[0], fresh[0], rtol=1e-5, atol=1e-6)
+    assert cached[1] == pytest.approx(fresh[1], rel=1e-5)
+    for a, b in zip(cached[2], fresh[2]):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)

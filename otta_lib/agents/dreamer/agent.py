@@ -120,7 +120,16 @@ class Actor(nn.Module):
         return torch.tanh(mean), (hi - lo) * torch.sigmoid(std + 2.0) + lo
 
     def sample(self, latent, generator, deterministic: bool = False) -> torch.Tensor:
+        return self._draw(*self._params(latent), generator, deterministic)
+
+    def sample_entropy(self, latent, generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`sample` (with its gradients, for dynamics backprop) and the entropy, from one forward pass."""
         a, std = self._params(latent)
+        entropy = (-(a.exp() * a).sum(-1) if self.discrete
+                   else torch.distributions.Normal(a, std).entropy().sum(-1))
+        return self._draw(a, std, generator, False), entropy
+
+    def _draw(self, a, std, generator, deterministic: bool) -> torch.Tensor:
         if self.discrete:
             if deterministic:
                 return F.one_hot(a.argmax(-1), a.shape[-1]).float()
@@ -457,7 +466,10 @@ class DreamerAgent:
                     else:
                         state = latents[-1].detach()
                     if backprop:
-                        a = self.actor.sample(state, self.gen)
+                        # The entropy comes from the same actor pass as the action, not a second one over the
+                        # whole (dense) trajectory in the actor's loss.
+                        a, entropy = self.actor.sample_entropy(state, self.gen)
+                        entropies.append(entropy)
                     else:
                         # REINFORCE: the actor's outputs on the rollout are kept (with their graph) for its loss,
                         # instead of a second forward pass over the whole trajectory.
@@ -544,14 +556,13 @@ class DreamerAgent:
         """REINFORCE  -ln π(a|s) sg(A) (discrete) or dynamics backprop -R/S (continuous), minus η H[π];
         and the mean entropy (a diagnostic)."""
         c = self.config
-        if b.policy_logp is not None:
-            logp, entropy = b.policy_logp, b.policy_entropy
-        else:
-            logp, entropy = self.actor.logp_entropy(b.feats[:-1].detach(), b.actions)
         if self.discrete:
             grad, eta = c.actor_grad_discrete, c.entropy_discrete
         else:
             grad, eta = c.actor_grad_continuous, c.entropy_continuous
+        logp, entropy = b.policy_logp, b.policy_entropy
+        if entropy is None or (grad == "reinforce" and logp is None):   # not cached by imagination
+            logp, entropy = self.actor.logp_entropy(b.feats[:-1].detach(), b.actions)
         if grad == "reinforce":
             objective = logp * b.advantages
         else:
