@@ -125,9 +125,13 @@ class Actor(nn.Module):
     def sample_entropy(self, latent, generator) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`sample` (with its gradients, for dynamics backprop) and the entropy, from one forward pass."""
         a, std = self._params(latent)
-        entropy = (-(a.exp() * a).sum(-1) if self.discrete
-                   else torch.distributions.Normal(a, std).entropy().sum(-1))
-        return self._draw(a, std, generator, False), entropy
+        return self._draw(a, std, generator, False), self._entropy(a, std)
+
+    def _entropy(self, a, std) -> torch.Tensor:
+        """H[π] from :meth:`_params`'s outputs (log-probabilities, or the Normal's mean and std)."""
+        if self.discrete:
+            return -(a.exp() * a).sum(-1)
+        return torch.distributions.Normal(a, std).entropy().sum(-1)
 
     def _draw(self, a, std, generator, deterministic: bool) -> torch.Tensor:
         if self.discrete:
@@ -144,17 +148,15 @@ class Actor(nn.Module):
         logp, std = self._params(latent)
         if self.discrete:
             action = sample_onehot(logp.detach(), generator, straight_through=False)
-            return action, (logp * action).sum(-1), -(logp.exp() * logp).sum(-1)
+            return action, (logp * action).sum(-1), self._entropy(logp, std)
         action = (logp + std * torch.randn(logp.shape, generator=generator)).detach().clamp(-1.0, 1.0)
-        dist = torch.distributions.Normal(logp, std)
-        return action, dist.log_prob(action).sum(-1), dist.entropy().sum(-1)
+        return action, torch.distributions.Normal(logp, std).log_prob(action).sum(-1), self._entropy(logp, std)
 
     def logp_entropy(self, latent, actions):
         a, std = self._params(latent)
         if self.discrete:
-            return (a * actions).sum(-1), -(a.exp() * a).sum(-1)
-        dist = torch.distributions.Normal(a, std)
-        return dist.log_prob(actions.detach()).sum(-1), dist.entropy().sum(-1)
+            return (a * actions).sum(-1), self._entropy(a, std)
+        return torch.distributions.Normal(a, std).log_prob(actions.detach()).sum(-1), self._entropy(a, std)
 
 
 #: What :attr:`DreamerAgent.diagnostics` averages per window of updates (each also in ``last_metrics``):
