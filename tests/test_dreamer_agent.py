@@ -296,3 +296,69 @@ def test_the_actor_loss_from_imagination_equals_a_fresh_actor_pass(make_venv):
     assert cached[1] == pytest.approx(fresh[1], rel=1e-5)
     for a, b in zip(cached[2], fresh[2]):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+
+
+# ------------------------------------------------------------------------- issue 33's defects, each pinned
+def test_discrete_dynamics_backprop_gives_the_actor_a_gradient():
+    # A one-hot sample drawn without straight-through carries no gradient to the actor: the actor then never
+    # learns, and nothing said so (measured gradient norm 0.0 before the fix).
+    config = DreamerConfig.v3("smoke", prefill=64, train_ratio=8.0, actor_grad_discrete="dynamics")
+    agent = DreamerAgent(vec(Chain), config, 0)
+    agent.learn(80, FakeRecorder())
+    _, batch = agent.replay.sample(config.batch_size, agent.rng)
+    imagined = agent._imagine(*agent._world_model_step(batch)[:3])
+    agent.actor.zero_grad(set_to_none=True)
+    loss, _ = agent._actor_loss(imagined)
+    loss.backward()
+    # the entropy alone has a gradient too: measure the return's part by switching the entropy off
+    agent.actor.zero_grad(set_to_none=True)
+    imagined = agent._imagine(*agent._world_model_step(batch)[:3])
+    (-(imagined.weights * imagined.returns / agent._scale).mean()).backward()
+    norm = torch.sqrt(sum((p.grad ** 2).sum() for p in agent.actor.parameters() if p.grad is not None))
+    assert float(norm) > 0.0
+
+
+@pytest.mark.parametrize("version, expected", [("v3", "mode"), ("v2", "mean")])
+def test_imagination_discounts_by_the_continue_heads_mode_in_v3_and_its_probability_in_v2(version, expected):
+    config = getattr(DreamerConfig, version)("smoke", prefill=64, train_ratio=8.0)
+    assert config.imagine_continue == expected
+    agent = DreamerAgent(vec(Chain), config, 0)
+    agent.learn(80, FakeRecorder())
+    _, batch = agent.replay.sample(config.batch_size, agent.rng)
+    h, z, cont = agent._world_model_step(batch)[:3]
+    imagined = agent._imagine(h, z, cont)
+    imagined_cont = imagined.continues[1:]
+    binary = bool(((imagined_cont == 0) | (imagined_cont == 1)).all())
+    assert binary == (expected == "mode")
+    if expected == "mode":   # 1 where the head's probability is above a half, as the reference code's mode
+        logits = agent.wm.cont(imagined.feats[1:]).squeeze(-1)
+        torch.testing.assert_close(imagined_cont, (logits > 0).float())
+
+
+def test_v3_learns_its_initial_state_and_v2_starts_from_zeros():
+    v3 = DreamerAgent(vec(Chain), DreamerConfig.v3("smoke", prefill=64, train_ratio=8.0), 0)
+    rssm = v3.wm.rssm
+    assert any(p is rssm.initial_weight for p in v3.wm.parameters())   # trained by the world model's optimiser
+    before = rssm.initial_weight.detach().clone()
+    v3.learn(120, FakeRecorder())
+    assert not torch.equal(before, rssm.initial_weight.detach())
+    h0, z0 = rssm.initial(3)
+    torch.testing.assert_close(h0, torch.tanh(rssm.initial_weight).expand(3, -1))
+    assert torch.equal(z0.reshape(3, rssm.stoch, rssm.classes).sum(-1), torch.ones(3, rssm.stoch))   # one-hot
+    # an episode's first step starts from it, whatever state came before
+    embed = torch.zeros(3, v3.wm.encoder.out_dim)
+    with torch.no_grad():
+        stale = (torch.randn(3, rssm.deter), torch.zeros(3, rssm.stoch * rssm.classes))
+        action = torch.zeros(3, v3.action_dim)
+        h_reset = rssm.obs_step(*stale, action, embed, torch.ones(3), torch.Generator().manual_seed(0))[0]
+        h_fresh = rssm.obs_step(h0, z0, action, embed, torch.zeros(3), torch.Generator().manual_seed(0))[0]
+    torch.testing.assert_close(h_reset, h_fresh)
+    v2 = DreamerAgent(vec(Chain), DreamerConfig.v2("smoke", prefill=64, train_ratio=8.0), 0)
+    assert not hasattr(v2.wm.rssm, "initial_weight")
+    assert all(bool((t == 0).all()) for t in v2.wm.rssm.initial(2))
+
+
+@pytest.mark.parametrize("field, value", [("initial_state", "random"), ("imagine_continue", "sample")])
+def test_unknown_initial_state_or_continue_is_refused_by_name(field, value):
+    with pytest.raises(ValueError, match=f"{field} = '{value}' is not allowed"):
+        DreamerConfig.v3("smoke", **{field: value})

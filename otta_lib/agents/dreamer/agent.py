@@ -123,8 +123,12 @@ class Actor(nn.Module):
         return self._draw(*self._params(latent), generator, deterministic)
 
     def sample_entropy(self, latent, generator) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`sample` (with its gradients, for dynamics backprop) and the entropy, from one forward pass."""
+        """:meth:`sample` with its gradients, for dynamics backprop, and the entropy, from one forward pass.
+        A discrete sample is one-hot with straight-through gradients (V2 §2.1): without them the actor would get
+        no gradient at all."""
         a, std = self._params(latent)
+        if self.discrete:
+            return sample_onehot(a, generator, straight_through=True), self._entropy(a, std)
         return self._draw(a, std, generator, False), self._entropy(a, std)
 
     def _entropy(self, a, std) -> torch.Tensor:
@@ -257,7 +261,8 @@ class DreamerAgent:
         self.venv.seed(self.seed)
         obs = self.venv.reset()
         self._obs = obs
-        self._h, self._z = self.wm.rssm.initial(self.num_envs)
+        with torch.no_grad():
+            self._h, self._z = self.wm.rssm.initial(self.num_envs)
         self._prev = torch.zeros(self.num_envs, self.action_dim)
         self._first = np.ones(self.num_envs, dtype=bool)
         envs = np.arange(self.num_envs)
@@ -513,7 +518,9 @@ class DreamerAgent:
                     every = feats = torch.cat([latents[0][None], nexts])
                     firsts = feats[:-1].detach()
                 rewards = self.wm.reward.mean(nexts)
-                cont = torch.sigmoid(run_mlp(self.wm.cont, nexts).squeeze(-1))
+                cont_logit = run_mlp(self.wm.cont, nexts).squeeze(-1)
+                # V3's reference code discounts by the continue head's mode, V2's by its probability.
+                cont = (cont_logit > 0).float() if c.imagine_continue == "mode" else torch.sigmoid(cont_logit)
                 critic_out = slow_values = None
                 if backprop:
                     # The values carry the graph to the states (the critic is frozen here); the critic loss makes

@@ -27,6 +27,8 @@ ACTIVATIONS = ("silu", "elu")
 FREE_BITS_MODES = ("step", "mean")
 ACTOR_GRADS = ("reinforce", "dynamics")
 RETURN_NORMS = ("percentile", "none")
+CONTINUES = ("mode", "mean")
+INITIAL_STATES = ("learned", "zeros")
 
 
 @dataclass(frozen=True)
@@ -172,8 +174,16 @@ class DreamerConfig:
     bins: int = 255                      # V3: 255 bins, uniformly spaced in symlog space over [-20, 20]
     zero_init_heads: bool = True         # V3: reward and critic output layers start at zero
     cnn_stages: int = 0                  # stride-2 conv stages; 0 = as many (≤ 4) as halve H, W down to ≥ 4
+    # V3's reference code starts every sequence (and every episode, at is_first) from a learned h_0 = tanh(w)
+    # with z_0 the mode of the prior p(z | h_0); V2's from zeros. With zeros, step 0 of every replayed sequence
+    # reads a high loss (1.19 against ~0.72 later in the sequence, V3 small), which would bias any priority.
+    initial_state: str = "learned"
+    # Imagination's continue flag: V3's reference code uses the continue head's mode (1 if p > 0.5 else 0),
+    # V2's its mean (the probability). The mode makes an imagined trajectory's discount exactly γ^t until the
+    # model predicts an end, instead of shrinking it by every step's small doubt.
+    imagine_continue: str = "mode"
     # Behaviour.
-    actor_grad_discrete: str = "reinforce"    # V3 and V2 Atari: REINFORCE
+    actor_grad_discrete: str = "reinforce"    # V3 and V2 Atari: REINFORCE ("dynamics": straight-through samples)
     actor_grad_continuous: str = "dynamics"   # V3 and V2 DMC: backprop through the learned dynamics
     entropy_discrete: float = 3e-4       # V3: η = 3e-4 on normalised returns; V2 Atari: 1e-3
     entropy_continuous: float = 3e-4     # V3: 3e-4; V2 DMC: 1e-4
@@ -199,7 +209,8 @@ class DreamerConfig:
             bad("size", "expected a ModelSize (or build with DreamerConfig.v3(size=...))")
         for name, choices in (("head", HEADS), ("activation", ACTIVATIONS), ("free_bits_mode", FREE_BITS_MODES),
                               ("actor_grad_discrete", ACTOR_GRADS), ("actor_grad_continuous", ACTOR_GRADS),
-                              ("return_norm", RETURN_NORMS)):
+                              ("return_norm", RETURN_NORMS), ("initial_state", INITIAL_STATES),
+                              ("imagine_continue", CONTINUES)):
             if getattr(self, name) not in choices:
                 bad(name, f"choose one of {choices}")
         for name in ("batch_size", "seq_len", "horizon", "capacity", "bins", "slow_critic_period"):
@@ -266,7 +277,8 @@ class DreamerConfig:
         normalisation, fixed entropy scale (1e-3 Atari REINFORCE, 1e-4 DMC dynamics backprop); a target critic
         copied every 100 updates that also computes the λ-returns; ELU and no LayerNorm outside the GRU; no
         unimix; Adam lr 2e-4 / 4e-5 / 1e-4 (Atari) or 3e-4 / 8e-5 / 8e-5 (DMC), eps 1e-5, clip 100, weight
-        decay 1e-6; γ 0.999 (Atari) / 0.99 (DMC); continue loss ×5 (Atari). ``paper``: App. D's model sizes and
+        decay 1e-6; γ 0.999 (Atari) / 0.99 (DMC); continue loss ×5 (Atari); a zero initial state and the
+        continue head's probability (not its mode) in imagination, as V2's code has them. ``paper``: App. D's model sizes and
         batch 16×50; train every 16 (Atari) / 5 (DMC) policy steps is train ratio 50 / 160; replay 2e6 steps.
         ``domain`` picks the Atari (discrete) or DMC (continuous) column; ``small`` and ``smoke`` keep V2's
         algorithm with the sizes of the V3 presets of the same name; Atari ``small`` also takes
@@ -284,6 +296,7 @@ class DreamerConfig:
             free_bits_mode="mean", cont_scale=5.0 if atari else 1.0, head="normal", zero_init_heads=False,
             entropy_discrete=1e-3, entropy_continuous=1e-4, return_norm="none",
             slow_critic_decay=0.0, slow_critic_period=100, slow_critic_reg=0.0, returns_from_slow=True,
+            initial_state="zeros", imagine_continue="mean",
             gamma=0.999 if atari else 0.99, wm_lr=2e-4 if atari else 3e-4, actor_lr=4e-5 if atari else 8e-5,
             critic_lr=1e-4 if atari else 8e-5, wm_eps=1e-5, ac_eps=1e-5, wm_clip=100.0, ac_clip=100.0,
             weight_decay=1e-6,

@@ -6,8 +6,10 @@
 
 z is ``stoch`` categoricals of ``classes`` classes, 1% unimix (V3) and straight-through gradients (V2). The
 model state is (h, z) with z flattened one-hot; ``feat = cat(h, z)``. Episode starts inside a sequence are
-handled the DreamerV3 way: a step flagged ``is_first`` resets (h, z, a_{t-1}) to the initial state (zeros)
+handled the DreamerV3 way: a step flagged ``is_first`` resets (h, z) to the initial state and a_{t-1} to zero
 before it is processed, so a replayed sequence may span an episode boundary without leaking state across it.
+The initial state is V3's learned one (``h_0 = tanh(w)``, ``z_0`` the mode of p(z | h_0); ``w`` starts at zero
+and is trained through the world-model loss) or V2's zeros (``DreamerConfig.initial_state``).
 """
 
 from __future__ import annotations
@@ -53,9 +55,25 @@ class RSSM(nn.Module):
         self.post_e = nn.Linear(embed_dim, size.hidden, bias=not config.norm)
         self.post_out = nn.Sequential(*([nn.LayerNorm(size.hidden, eps=1e-3)] if config.norm else []),
                                       activation(config)(), nn.Linear(size.hidden, size.stoch * size.classes))
+        self.learned_initial = config.initial_state == "learned"
+        if self.learned_initial:
+            self.initial_weight = nn.Parameter(torch.zeros(size.deter))
 
     def initial(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
-        return torch.zeros(n, self.deter), torch.zeros(n, self.stoch * self.classes)
+        """The state before an episode's first step, (n, deter) and (n, stoch · classes)."""
+        if not self.learned_initial:
+            return torch.zeros(n, self.deter), torch.zeros(n, self.stoch * self.classes)
+        h = torch.tanh(self.initial_weight).expand(n, self.deter)
+        logp = self.prior(h[:1]).detach()
+        z = torch.zeros_like(logp).scatter_(-1, logp.argmax(-1, keepdim=True), 1.0).flatten(-2)
+        return h, z.expand(n, -1)
+
+    def _reset(self, h, z, keep):
+        """(h, z) where ``keep`` (N, 1) is 1, the initial state where it is 0 (an episode's first step)."""
+        if not self.learned_initial:
+            return h * keep, z * keep
+        h0, z0 = self.initial(h.shape[0])
+        return h * keep + h0 * (1.0 - keep), z * keep + z0 * (1.0 - keep)
 
     def _logp(self, logits: torch.Tensor) -> torch.Tensor:
         return unimix_logprobs(logits.reshape(*logits.shape[:-1], self.stoch, self.classes), self.unimix)
@@ -83,7 +101,7 @@ class RSSM(nn.Module):
     def obs_step(self, h, z, action, embed, is_first, generator=None):
         """One filtering step with reset at ``is_first`` (bool/float (N,)); returns (h, z, posterior logp)."""
         keep = (1.0 - is_first.float()).unsqueeze(-1)
-        h, z, action = h * keep, z * keep, action * keep
+        (h, z), action = self._reset(h, z, keep), action * keep
         h = self.gru(self.img_in(torch.cat([z, action], -1)), h)
         logp = self._logp(self.post_out(self.post_h(h) + self.post_e(embed)))
         return h, self._sample(logp, generator), logp
@@ -97,7 +115,8 @@ class RSSM(nn.Module):
         a_masked = prev_action * keep
         hs, zs, logps = [], [], []
         for t in range(steps):
-            h = self.gru(self.img_in(torch.cat([z * keep[:, t], a_masked[:, t]], -1)), h * keep[:, t])
+            h, z = self._reset(h, z, keep[:, t])
+            h = self.gru(self.img_in(torch.cat([z, a_masked[:, t]], -1)), h)
             logp = self._logp(self.post_out(self.post_h(h) + e_part[:, t]))
             z = self._sample(logp, generator)
             hs.append(h)

@@ -1,0 +1,160 @@
+"""Pilot for DreamerV3's ``small`` preset (issue 33): which candidate learns the later chapters' source tasks?
+
+Each candidate is a set of overrides of ``DreamerConfig.v3("small")`` at the time of the commit that made its
+runs. Each run trains DreamerV3 on one source task for one seed (no novelty: the whole budget is the source
+phase) through the runner's own spec and recorder, so its episode table is a run table like any other, and writes
+one finished shard ``runs/CANDIDATE-TASK-sSEED.parquet`` with a ``.json`` record beside it (commit, the resolved
+config, CPU and wall seconds, when it reached the bar). Finished runs are skipped, so the queue resumes where it
+stopped; a killed run leaves nothing behind but a ``.tmp`` file, removed on the next start.
+
+The bar is the issue's goal: 95% of PPO's converged return on the same task (:data:`BARS`, from the shipped PPO
+runs by ``analyse.py``). A run *reaches* it at the first env step where the mean of its last ``window`` training
+episodes is at or above it; it then goes on for a quarter of that many steps more (at least 10,000) to show whether
+it holds, and stops early there, or at the task's budget.
+
+    PYTHONPATH=$PWD python data/pilots/dreamer-small/pilot.py [QUEUE]     # QUEUE: a name in QUEUES
+
+One torch thread, one core per process.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+HERE = Path(__file__).resolve().parent
+OUT = HERE / "runs"
+
+# Learning rates x10 of the paper's (1e-4 / 3e-5 / 3e-5): V3's rates are tuned for 1e5-1e6+ updates where a
+# small run makes ~1e4 (issue 33: at x1 and ratio 8 DoorKey-5x5 stays random for 100k steps).
+RATES_X10 = dict(wm_lr=1e-3, actor_lr=3e-4, critic_lr=3e-4)
+CANDIDATES = {
+    "lr10-r32": dict(RATES_X10, train_ratio=32.0),
+    "lr10-r16": dict(RATES_X10, train_ratio=16.0),
+    "lr3-r32": dict(wm_lr=3e-4, actor_lr=1e-4, critic_lr=1e-4, train_ratio=32.0),
+    "paper-r8": dict(),   # the preset as it was: the paper's rates at ratio 8 (the reference failure)
+}
+
+# task -> (chapter sweep, novelty, env budget in env steps, window in episodes). PPO's median steps to the bar
+# over its 5 shipped small runs (analyse.py): LavaShortcutMaze-6x6 42k (one seed never), DoorKey-6x6 358k
+# (chapter 3's runs, 4 envs; of chapter 6's, 3 envs, only 2 of 5 reach it in 500k), cartpole balance 164k. The goal
+# is half of that; the budget is about half (DoorKey) or a little more (lava, cartpole), to see the curve go on.
+TASKS = {
+    "lava": ("worldcloner", "LavaProof", 60_000, 100),
+    "doorkey": ("worldcloner", "DoorKeyChange", 180_000, 100),
+    "cartpole": ("exploration", "CartpoleBalancePoleLengthIncrease", 120_000, 6),
+}
+# 95% of what PPO converges to on the source task: the best of its 5 shipped small runs' last-window means
+# (lava 0.970, DoorKey 0.9556, cartpole 998.5; analyse.py). Not their mean: 3 of chapter 6's 5 DoorKey PPO runs
+# had not converged at 500k, and one LavaProof PPO run never learnt the task.
+BARS = {"lava": 0.9215, "doorkey": 0.9079, "cartpole": 948.6}
+
+QUEUES = {
+    # the starting candidate on every task, 3 seeds, cheapest task first; then 2 more seeds; then the others
+    "main": ([("lr10-r32", t, s) for s in (0, 1, 2) for t in ("lava", "doorkey", "cartpole")]
+             + [("lr10-r32", t, s) for s in (3, 4) for t in ("lava", "doorkey", "cartpole")]
+             + [("lr10-r16", t, s) for s in (0, 1, 2) for t in ("lava", "doorkey", "cartpole")]
+             + [("lr3-r32", t, s) for s in (0, 1, 2) for t in ("lava", "doorkey")]
+             + [("paper-r8", "lava", 0)]),
+}
+
+
+class Converged(Exception):
+    """Raised by the recorder to end a run early once it has reached the bar and held it long enough."""
+
+
+def run_id(candidate: str, task: str, seed: int) -> str:
+    return f"{candidate}-{task}-s{seed}"
+
+
+def source_spec(candidate: str, task: str, seed: int):
+    from otta_lib.experiments.presets import sweep
+
+    experiment, novelty, budget, _ = TASKS[task]
+    base = next(s for s in sweep(experiment, "small") if s.novelty == novelty and s.agent == "ppo" and s.seed == seed)
+    return replace(base, agent="dreamerv3", pre_steps=budget, post_steps=1, eval_every=10**9,
+                   agent_kwargs={"preset": "small", **CANDIDATES[candidate]})
+
+
+def commit() -> str:
+    head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=HERE).stdout.strip()
+    dirty = subprocess.run(["git", "status", "--porcelain", "otta_lib"], capture_output=True, text=True,
+                           cwd=HERE).stdout.strip()
+    return head + ("+dirty" if dirty else "")
+
+
+def train_one(candidate: str, task: str, seed: int, progress: bool = False) -> dict:
+    import numpy as np
+
+    from otta_lib.agents import base, get_family
+    from otta_lib.experiments.recording import EpisodeRecorder
+
+    spec = source_spec(candidate, task, seed)
+    _, _, budget, window = TASKS[task]
+    bar = BARS[task]
+    torch.set_num_threads(1)
+    family, config = get_family(spec.agent), spec.agent_config()
+    agent = family.build(spec, config)
+    recorder = EpisodeRecorder(spec, agent, family.make_eval_env(spec, config), progress)
+    reached = {"step": None}
+    step_of_recorder = recorder.step
+
+    def step(env_step, rewards, dones, infos, phase):
+        step_of_recorder(env_step, rewards, dones, infos, phase)
+        rets = [row["ret"] for row in recorder.rows if not row["eval"]]
+        if reached["step"] is None and len(rets) >= window and np.mean(rets[-window:]) >= bar:
+            reached["step"] = int(env_step)
+        if reached["step"] is not None and env_step >= reached["step"] + max(10_000, reached["step"] // 4):
+            raise Converged
+
+    recorder.step = step
+    start, cpu = time.perf_counter(), time.process_time()
+    stopped = "budget"
+    try:
+        agent.learn(spec.total_steps, recorder)
+    except Converged:
+        stopped = "held"
+    finally:
+        recorder.close()
+        base.close(agent)
+    table = base.finish(agent, recorder.table())
+    training = table[~table["eval"].astype(bool)]
+    record = {"run_id": run_id(candidate, task, seed), "candidate": candidate, "task": task, "seed": seed,
+              "env_id": spec.env_id, "overrides": CANDIDATES[candidate], "bar": bar, "window": window,
+              "budget": budget, "reached_step": reached["step"], "stopped": stopped,
+              "env_steps": int(training["env_step"].max()) if len(training) else 0,
+              "world_model_updates": int(agent.updates()["world_model_updates"]),
+              "cpu_s": time.process_time() - cpu, "wall_s": time.perf_counter() - start,
+              "final_mean": float(training["ret"].tail(window).mean()), "commit": commit(),
+              "config": json.loads(json.dumps(config.dreamer.as_dict(), default=repr))}
+    return table, record
+
+
+def main(queue: str = "main") -> None:
+    OUT.mkdir(parents=True, exist_ok=True)
+    for stale in OUT.glob("*.tmp*"):
+        stale.unlink()
+    for candidate, task, seed in QUEUES[queue]:
+        name = run_id(candidate, task, seed)
+        if (OUT / f"{name}.json").exists():
+            continue
+        print(f"[{time.strftime('%H:%M:%S')}] {name} ...", flush=True)
+        table, record = train_one(candidate, task, seed)
+        tmp = OUT / f"{name}.parquet.tmp{os.getpid()}"
+        table.to_parquet(tmp)
+        os.replace(tmp, OUT / f"{name}.parquet")
+        tmp = OUT / f"{name}.json.tmp{os.getpid()}"
+        tmp.write_text(json.dumps(record, indent=2, sort_keys=True))
+        os.replace(tmp, OUT / f"{name}.json")
+        print(f"[{time.strftime('%H:%M:%S')}] {name}: reached {record['reached_step']}, stopped {record['stopped']} "
+              f"at {record['env_steps']}, final {record['final_mean']:.3f}, {record['cpu_s']:.0f} CPU-s", flush=True)
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:])
