@@ -89,7 +89,7 @@ def commit() -> str:
     return head + ("+dirty" if dirty else "")
 
 
-def train_one(candidate: str, task: str, seed: int, progress: bool = False) -> dict:
+def train_one(candidate: str, task: str, seed: int, made_at: str, progress: bool = False) -> dict:
     import numpy as np
 
     from otta_lib.agents import base, get_family
@@ -131,7 +131,7 @@ def train_one(candidate: str, task: str, seed: int, progress: bool = False) -> d
               "env_steps": int(training["env_step"].max()) if len(training) else 0,
               "world_model_updates": int(agent.updates()["world_model_updates"]),
               "cpu_s": time.process_time() - cpu, "wall_s": time.perf_counter() - start,
-              "final_mean": float(training["ret"].tail(window).mean()), "commit": commit(),
+              "final_mean": float(training["ret"].tail(window).mean()), "commit": made_at,
               "config": json.loads(json.dumps(config.dreamer.as_dict(), default=repr))}
     return table, record
 
@@ -140,12 +140,13 @@ def main(queue: str = "main") -> None:
     OUT.mkdir(parents=True, exist_ok=True)
     for stale in OUT.glob("*.tmp*"):
         stale.unlink()
+    made_at = commit()   # the code this process imported, not whatever the checkout holds when a run ends
     for candidate, task, seed in QUEUES[queue]:
         name = run_id(candidate, task, seed)
         if (OUT / f"{name}.json").exists():
             continue
         print(f"[{time.strftime('%H:%M:%S')}] {name} ...", flush=True)
-        table, record = train_one(candidate, task, seed)
+        table, record = train_one(candidate, task, seed, made_at)
         tmp = OUT / f"{name}.parquet.tmp{os.getpid()}"
         table.to_parquet(tmp)
         os.replace(tmp, OUT / f"{name}.parquet")
