@@ -4,6 +4,10 @@
 the runner as it was before the seam (commit bf4bc3c): PPO, four exploration methods (RND on a grid and on
 dm_control, NoisyNets with its mean-weight evaluation, DIAYN with its skill wrapper, RE3), and WorldCloner both
 learning only and through a freeze, a detection and imagination. The seam must reproduce them bit for bit.
+DreamerV2 and DreamerV3 smoke runs (chapter 6's smoke LavaProof spec) were added at 58c38d8, before the Dreamer
+seams of issue 33 (rows and loss components to the selector, mixtures and weights, the split's feedback, info
+fields, the bottleneck's context, interventions): those seams must leave both bit-identical. (DreamerV2's table
+there is also the one 8b8748a gives: 58c38d8 changed only V3's initial state and imagined continue.)
 
 The dm_control run (continuous actions from float32 networks) differs between CPU families: torch's float32
 kernels are chosen by vendor and instruction set, so on an AMD EPYC its first episode's return differs from the

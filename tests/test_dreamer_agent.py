@@ -27,7 +27,7 @@ class ProbeBottleneck(IdentityBottleneck):
         super().__init__(feat_dim)
         self.probe = nn.Parameter(torch.ones(3))
 
-    def forward(self, feat):
+    def forward(self, feat, context):
         return feat, {"probe": 10.0 * (self.probe ** 2).sum()}
 
 

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from otta_lib.agents.dreamer import DreamerAgent, DreamerConfig, SequenceReplay, UniformSelector
+from otta_lib.agents.dreamer.replay import FEEDBACK
 from otta_lib.agents.dreamer.config import check_spaces
 from otta_lib.agents.dreamer.rssm import RSSM
 
@@ -97,10 +98,18 @@ def test_selector_returns_indices_and_receives_per_step_feedback():
     assert agent.updates()["world_model_updates"] == len(selector.sampled) == len(selector.fed) > 0
     for sampled, (indices, feedback) in zip(selector.sampled, selector.fed):
         assert np.array_equal(sampled, indices)
-        assert set(feedback) == {"wm_loss", "td_error"}
+        assert set(feedback) == set(FEEDBACK)
         for value in feedback.values():
             assert value.shape == (config.batch_size, config.seq_len) and np.isfinite(value).all()
         assert (feedback["wm_loss"] > 0).all()
+        # the flat rows of every replayed step, so a prioritiser need not rebuild them
+        assert np.array_equal(feedback["rows"], agent.replay.rows_of(indices))
+        # the components add up to the loss that is optimised: V3's KL terms are each clipped at the free bits
+        # (β_dyn + β_rep) · max(KL, 1 nat), and "kl" is the raw KL before that floor
+        assert (feedback["kl"] < config.free_bits).any()
+        kl_term = (config.kl_dyn + config.kl_rep) * np.maximum(feedback["kl"], config.free_bits)
+        np.testing.assert_allclose(feedback["decoder"] + feedback["reward"] + feedback["continue"] + kl_term,
+                                   feedback["wm_loss"], rtol=1e-5, atol=1e-5)
 
 
 def test_uniform_selector_rejects_misshapen_feedback():

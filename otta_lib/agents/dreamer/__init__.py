@@ -7,9 +7,10 @@ Modules, one idea each: :mod:`.config` (presets, validation), :mod:`.maths` (sym
 
 from otta_lib.agents.dreamer.agent import DreamerAgent
 from otta_lib.agents.dreamer.behaviour import BehaviourSplit, ImaginedBatch
-from otta_lib.agents.dreamer.bottleneck import Bottleneck, IdentityBottleneck
+from otta_lib.agents.dreamer.bottleneck import Bottleneck, BottleneckContext, IdentityBottleneck
 from otta_lib.agents.dreamer.config import DreamerConfig, ModelSize
-from otta_lib.agents.dreamer.replay import SequenceReplay, Selector, UniformSelector, ValidStarts
+from otta_lib.agents.dreamer.replay import Draw, MixtureSelector, SequenceReplay, Selector, UniformSelector, ValidStarts
 
 __all__ = ["DreamerAgent", "DreamerConfig", "ModelSize", "Selector", "UniformSelector", "SequenceReplay",
-           "ValidStarts", "Bottleneck", "IdentityBottleneck", "ImaginedBatch", "BehaviourSplit"]
+           "ValidStarts", "Draw", "MixtureSelector", "Bottleneck", "BottleneckContext", "IdentityBottleneck",
+           "ImaginedBatch", "BehaviourSplit"]

@@ -26,10 +26,10 @@ import torch.nn.functional as F
 from torch import nn
 
 from otta_lib.agents.dreamer.behaviour import BehaviourSplit, ImaginedBatch
-from otta_lib.agents.dreamer.bottleneck import Bottleneck, IdentityBottleneck
+from otta_lib.agents.dreamer.bottleneck import ACT, IMAGINE, Bottleneck, BottleneckContext, IdentityBottleneck
 from otta_lib.agents.dreamer.config import DreamerConfig, check_spaces, image_stages
-from otta_lib.agents.dreamer.maths import (ReturnNormalizer, TwoHot, kl_loss, lambda_returns, sample_onehot, symlog,
-                                           unimix_logprobs)
+from otta_lib.agents.dreamer.maths import (ReturnNormalizer, TwoHot, kl_loss, lambda_returns, sample_onehot, symexp,
+                                           symlog, unimix_logprobs)
 from otta_lib.agents.dreamer.networks import (ConvDecoder, ConvEncoder, OneHotFeat, VectorDecoder, VectorEncoder, mlp,
                                               onehot_index, run_mlp)
 from otta_lib.agents.dreamer.replay import SequenceReplay, Selector, UniformSelector
@@ -85,8 +85,8 @@ class WorldModel(nn.Module):
         self.reward = ScalarHead(latent, config, twohot)
         self.cont = mlp(latent, config.size.units, config.size.layers, config, out=1)
 
-    def latent(self, h, z):
-        return self.bottleneck(torch.cat([h, z], -1))
+    def latent(self, h, z, context: BottleneckContext):
+        return self.bottleneck(torch.cat([h, z], -1), context)
 
     def decoder_loss(self, latent: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
         """Per-step observation loss: squared error summed over the observation (V3: on symlog targets for
@@ -185,7 +185,9 @@ class DreamerAgent:
     """The agent contract the runner calls: ``learn``, ``act``, ``acting``, ``updates``, ``close``.
 
     ``selector`` (replay seam), ``bottleneck`` (a factory ``feat_dim -> Bottleneck``) and ``behaviour_split``
-    default to DreamerV3's uniform replay, identity and "everything to both".
+    default to DreamerV3's uniform replay, identity and "everything to both". ``info_fields`` names per-step
+    values of the env's ``info`` to keep in the replay (``{"concepts": ((k,), np.float32)}``): every step's and
+    every reset's info must hold each of them, and the bottleneck sees them in training.
 
     ``diagnostics`` gains one row per ``diagnostics_every`` updates: the env step and the means over those
     updates of :data:`DIAGNOSTICS` -- what the agent believed while it trained, so that a run that stops
@@ -197,7 +199,7 @@ class DreamerAgent:
     def __init__(self, venv, config: DreamerConfig, seed: int, *, selector: Selector | None = None,
                  bottleneck: Callable[[int], Bottleneck] | None = None,
                  behaviour_split: Callable[[ImaginedBatch], tuple[ImaginedBatch, ImaginedBatch]] | None = None,
-                 diagnostics_every: int = 50):
+                 diagnostics_every: int = 50, info_fields: dict[str, tuple] | None = None):
         if isinstance(diagnostics_every, bool) or not isinstance(diagnostics_every, int) or diagnostics_every < 1:
             raise ValueError(f"diagnostics_every must be a positive int (updates), got {diagnostics_every!r}")
         if not isinstance(config, DreamerConfig):
@@ -228,9 +230,11 @@ class DreamerAgent:
         self.critic_opt = adam(self.critic.parameters(), lr=config.critic_lr, eps=config.ac_eps, **extra)
         self.retnorm = ReturnNormalizer(config.retnorm_decay, config.retnorm_limit, config.retnorm_low,
                                         config.retnorm_high)
+        self.info_fields = dict(info_fields or {})
         self.replay = SequenceReplay(config.capacity, self.num_envs, self.obs_shape, store_dtype, self.action_dim,
                                      config.seq_len, selector if selector is not None else
-                                     UniformSelector(config.seq_len))
+                                     UniformSelector(config.seq_len), extra_fields=self.info_fields)
+        self._interventions: dict[int, float] = {}
         self.split = behaviour_split or BehaviourSplit()
         self.gen = torch.Generator().manual_seed(self.seed)               # training: latents, actions
         self.act_gen = torch.Generator().manual_seed(self.seed + 7919)     # act(): evaluations elsewhere
@@ -267,7 +271,25 @@ class DreamerAgent:
         self._first = np.ones(self.num_envs, dtype=bool)
         envs = np.arange(self.num_envs)
         self.replay.add(envs, obs, np.zeros((self.num_envs, self.action_dim)), np.zeros(self.num_envs),
-                        np.ones(self.num_envs, bool), np.zeros(self.num_envs, bool))
+                        np.ones(self.num_envs, bool), np.zeros(self.num_envs, bool),
+                        self._info_values(self._reset_infos(), envs))
+
+    def _reset_infos(self) -> list[dict]:
+        """The infos of each sub-env's latest reset (SB3 keeps them beside the auto-reset observation)."""
+        return getattr(self.venv, "reset_infos", None) or [{} for _ in range(self.num_envs)]
+
+    def _info_values(self, infos, envs) -> dict[str, np.ndarray] | None:
+        """Each info field's values for sub-envs ``envs``, from their ``infos``; a missing one is an error."""
+        if not self.info_fields:
+            return None
+        values = {}
+        for name in self.info_fields:
+            missing = [int(i) for i in envs if name not in infos[i]]
+            if missing:
+                raise ValueError(f"info field {name!r} is not in the env's info of sub-env {missing[0]} (its keys: "
+                                 f"{sorted(infos[missing[0]])}); the agent was asked to store {sorted(self.info_fields)}")
+            values[name] = np.stack([np.asarray(infos[i][name]) for i in envs])
+        return values
 
     @torch.no_grad()
     def _policy(self) -> torch.Tensor:
@@ -279,7 +301,7 @@ class DreamerAgent:
                 return F.one_hot(torch.from_numpy(self.rng.integers(0, self.action_dim, self.num_envs)),
                                  self.action_dim).float()
             return torch.from_numpy(self.rng.uniform(-1, 1, (self.num_envs, self.action_dim)).astype(np.float32))
-        latent, _ = self.wm.latent(self._h, self._z)
+        latent, _ = self.wm.latent(self._h, self._z, ACT)
         return self.actor.sample(latent, self.gen)
 
     def _store(self, action: torch.Tensor, obs, rewards, dones, infos) -> None:
@@ -290,11 +312,13 @@ class DreamerAgent:
             rows[i] = infos[i]["terminal_observation"]
             terminal[i] = not infos[i].get("TimeLimit.truncated", False)
         envs = np.arange(self.num_envs)
-        self.replay.add(envs, rows, action.numpy(), rewards, np.zeros(self.num_envs, bool), terminal)
+        self.replay.add(envs, rows, action.numpy(), rewards, np.zeros(self.num_envs, bool), terminal,
+                        self._info_values(infos, envs))
         if dones.any():
             done = np.flatnonzero(dones)
             self.replay.add(done, obs[done], np.zeros((len(done), self.action_dim)), np.zeros(len(done)),
-                            np.ones(len(done), bool), np.zeros(len(done), bool))
+                            np.ones(len(done), bool), np.zeros(len(done), bool),
+                            self._info_values(self._reset_infos(), done))
         self._obs, self._prev, self._first = obs, action, dones
 
     def learn(self, total_steps: int, recorder, checkpoint_path=None, checkpoint_every: int = 0) -> "DreamerAgent":
@@ -339,7 +363,7 @@ class DreamerAgent:
         else:
             (h, z, prev), first = state, torch.zeros(1)
         h, z, _ = self.wm.rssm.obs_step(h, z, prev, self.wm.encoder(obs), first, self.act_gen)
-        latent, _ = self.wm.latent(h, z)
+        latent, _ = self.wm.latent(h, z, self._act_context())
         action = self.actor.sample(latent, self.act_gen, deterministic=deterministic)
         env_action = self._env_action(action)[0]
         return (int(env_action) if self.discrete else env_action), (h, z, action)
@@ -357,6 +381,48 @@ class DreamerAgent:
     def updates(self) -> dict:
         return {"policy_updates": self.policy_updates, "world_model_updates": self.wm_updates}
 
+    # -- interventions (chapter 7) --------------------------------------------------------------------------
+    def _act_context(self) -> BottleneckContext:
+        return BottleneckContext("act", interventions=dict(self._interventions)) if self._interventions else ACT
+
+    @contextlib.contextmanager
+    def intervene(self, interventions: dict[int, float]):
+        """Within the block, :meth:`act` and :meth:`decode` see concept ``i``'s probability forced to
+        ``interventions[i]`` (0 or 1, or any value in [0, 1]); training is never intervened on."""
+        concepts = getattr(self.wm.bottleneck, "concepts", 0)
+        if not concepts:
+            raise ValueError(f"cannot intervene: the bottleneck {type(self.wm.bottleneck).__name__} has no concepts")
+        for index, value in interventions.items():
+            if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= index < concepts:
+                raise ValueError(f"concept index {index!r} is not in 0..{concepts - 1}")
+            if not 0.0 <= float(value) <= 1.0:
+                raise ValueError(f"concept {index}'s forced probability {value!r} is not in [0, 1]")
+        before, self._interventions = self._interventions, {int(i): float(v) for i, v in interventions.items()}
+        try:
+            yield self
+        finally:
+            self._interventions = before
+
+    @torch.no_grad()
+    def decode(self, observation, state=None) -> tuple[np.ndarray, tuple]:
+        """The world model's reconstruction of one observation (the decoding of the posterior's mode, under any
+        :meth:`intervene` in force) and the recurrent state, as :meth:`act` takes it. Vector observations come
+        back in observation units (symexp of the symlog prediction where V3 symlogs), pixels in [0, 255]."""
+        obs = self._obs_tensor(np.asarray(observation)[None])
+        if state is None:
+            (h, z), prev, first = self.wm.rssm.initial(1), torch.zeros(1, self.action_dim), torch.ones(1)
+        else:
+            (h, z, prev), first = state, torch.zeros(1)
+        # the posterior's mode, not a sample: a decoding is reproducible and draws from no RNG stream of the agent
+        h, _, logp = self.wm.rssm.obs_step(h, z, prev, self.wm.encoder(obs), first, torch.Generator())
+        z = torch.zeros_like(logp).scatter_(-1, logp.argmax(-1, keepdim=True), 1.0).flatten(-2)
+        latent, _ = self.wm.latent(h, z, self._act_context())
+        pred = self.wm.decoder(latent)[0]
+        if self.kind == "pixels":
+            image = ((pred + 0.5).clamp(0.0, 1.0) * 255.0).round()
+            return image.to(torch.uint8).numpy(), (h, z, prev)
+        return (symexp(pred) if self.config.symlog_inputs else pred).numpy(), (h, z, prev)
+
     def close(self) -> None:
         """Release the training envs and the replay memory."""
         self.venv.close()
@@ -366,9 +432,19 @@ class DreamerAgent:
     def _update(self) -> None:
         """One gradient step of the world model, then one of the actor and of the critic, on one replayed batch."""
         starts, batch = self.replay.sample(self.config.batch_size, self.rng)
-        h, z, cont, per_step = self._world_model_step(batch)
-        td = self._behaviour_step(h, z, cont)
-        self.replay.selector.update(starts, {"wm_loss": per_step, "td_error": td})
+        h, z, cont, feedback = self._world_model_step(batch)
+        td, split_feedback = self._behaviour_step(h, z, cont, batch.get("source"))
+        feedback["td_error"] = td
+        for name, value in split_feedback.items():
+            if name in feedback:
+                raise ValueError(f"the behaviour split's feedback {name!r} is one of the agent's own "
+                                 f"({sorted(feedback)}); name it otherwise")
+            value = np.asarray(value.detach() if isinstance(value, torch.Tensor) else value)
+            if value.shape != (self.config.batch_size * self.config.seq_len,):
+                raise ValueError(f"the behaviour split's feedback {name!r} has shape {value.shape}, expected one "
+                                 f"value per imagined trajectory, ({self.config.batch_size * self.config.seq_len},)")
+            feedback[name] = value.reshape(self.config.batch_size, self.config.seq_len)
+        self.replay.selector.update(starts, feedback)
         self._record_diagnostics()
 
     def _record_diagnostics(self) -> None:
@@ -383,10 +459,11 @@ class DreamerAgent:
             self.diagnostics.append(row)
 
     def _world_model_step(self, batch: dict):
-        """V3 eq. 5: prediction losses + balanced KL with free bits, plus the bottleneck's aux losses.
+        """V3 eq. 5: prediction losses + balanced KL with free bits, plus the bottleneck's aux losses; with
+        ``batch["weight"]`` ((B,) or (B, T)) the mean over steps is weighted by it.
 
         Returns the posterior states and continue flags (detached, the imagination's start states) and the
-        per-step world-model loss (B, T) as numpy, the selector's feedback.
+        selector's per-step feedback, (B, T) numpy arrays (:data:`~.replay.FEEDBACK`, without ``td_error``).
         """
         c = self.config
         obs = self._obs_tensor(batch["obs"])
@@ -396,15 +473,30 @@ class DreamerAgent:
         cont = 1.0 - torch.from_numpy(batch["is_terminal"]).float()
         embed = self.wm.encoder(obs)
         h, z, post, prior = self.wm.rssm.observe(embed, action, is_first, self.gen)
-        latent, aux = self.wm.latent(h, z)
+        fields = {name: torch.from_numpy(batch[name]) for name in self.info_fields}
+        latent, aux = self.wm.latent(h, z, BottleneckContext("train", fields=fields))
         dec = self.wm.decoder_loss(latent, obs)
         rew, reward_pred = self.wm.reward.nll_and_mean(latent, reward)
         con = F.binary_cross_entropy_with_logits(self.wm.cont(latent).squeeze(-1), cont, reduction="none")
         kl, dyn, rep = kl_loss(post, prior, c.kl_dyn, c.kl_rep, c.free_bits, c.free_bits_mode)
         per_step = dec + rew + c.cont_scale * con + kl
-        wm_loss = per_step.mean()
-        for value in aux.values():
-            wm_loss = wm_loss + value
+        if "weight" in batch:
+            weight = torch.from_numpy(batch["weight"])
+            wm_loss = (per_step * (weight[:, None] if weight.dim() == 1 else weight)).mean()
+        else:
+            wm_loss = per_step.mean()
+        feedback = {"rows": batch["rows"], "wm_loss": per_step.detach().numpy(), "decoder": dec.detach().numpy(),
+                    "reward": rew.detach().numpy(), "continue": (c.cont_scale * con).detach().numpy(),
+                    "kl": dyn.detach().numpy()}
+        for name, value in aux.items():
+            if value.dim() == 0:
+                wm_loss = wm_loss + value
+            elif tuple(value.shape) == tuple(per_step.shape):
+                wm_loss = wm_loss + value.mean()
+                feedback[f"aux/{name}"] = value.detach().numpy()
+            else:
+                raise ValueError(f"the bottleneck's aux loss {name!r} has shape {tuple(value.shape)}; a scalar or "
+                                 f"one value per replayed step {tuple(per_step.shape)} is allowed")
         self.wm_opt.zero_grad(set_to_none=True)
         wm_loss.backward()
         nn.utils.clip_grad_norm_(self.wm.parameters(), c.wm_clip)
@@ -417,14 +509,21 @@ class DreamerAgent:
         self.last_metrics["reward_bias_at_zero"] = (float(reward_pred[at_zero].mean()) if bool(at_zero.any())
                                                     else float("nan"))
         n = c.batch_size * c.seq_len
-        return h.detach().reshape(n, -1), z.detach().reshape(n, -1), cont.reshape(n), per_step.detach().numpy()
+        return h.detach().reshape(n, -1), z.detach().reshape(n, -1), cont.reshape(n), feedback
 
-    def _behaviour_step(self, h, z, cont) -> np.ndarray:
+    def _behaviour_step(self, h, z, cont, source=None) -> tuple[np.ndarray, dict]:
         """Imagine from every replayed posterior state, split the batch, one actor and one critic step.
-        Returns the mean weighted |λ-error| per start state, (B, T), the selector's other feedback."""
+        Returns the mean weighted |λ-error| per start state, (B, T), and the split's own feedback (if any)."""
         c = self.config
         imagined = self._imagine(h, z, cont)
-        actor_batch, critic_batch = self.split(imagined)
+        if source is not None:   # row b's sampler, for each of its T start states
+            imagined.source = torch.from_numpy(np.repeat(source, c.seq_len))
+        split = self.split(imagined)
+        if not isinstance(split, tuple) or len(split) not in (2, 3):
+            raise ValueError("a behaviour split returns (actor_batch, critic_batch) or (actor_batch, critic_batch, "
+                             f"feedback), got {type(split).__name__}")
+        actor_batch, critic_batch = split[:2]
+        split_feedback = split[2] if len(split) == 3 else {}
         actor_loss, entropy = self._actor_loss(actor_batch)
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
@@ -444,7 +543,7 @@ class DreamerAgent:
                                  critic_value_max=float(imagined.values.max()))
         with torch.no_grad():
             td = (imagined.weights * (imagined.returns - imagined.values[:-1]).abs()).mean(0)
-        return td.reshape(c.batch_size, c.seq_len).numpy()
+        return td.reshape(c.batch_size, c.seq_len).numpy(), split_feedback
 
     def _imagine(self, h, z, cont0) -> ImaginedBatch:
         """Roll the prior forward H steps with the actor; λ-returns, weights and advantages (V3 eqs. 6-11).
@@ -466,7 +565,7 @@ class DreamerAgent:
                 index = onehot_index(z, classes) if sparse else None
                 indices.append(index)
                 if not sparse:
-                    latents.append(self.wm.latent(h, z)[0])
+                    latents.append(self.wm.latent(h, z, IMAGINE)[0])
                 for _ in range(c.horizon):
                     if sparse:
                         state = OneHotFeat(h.detach(), z.detach(), index)
@@ -488,7 +587,7 @@ class DreamerAgent:
                         h, z, index = self.wm.rssm.img_step_indexed(h, z, index, a, self.gen)
                     else:
                         h, z = self.wm.rssm.img_step(h, z, a, self.gen)
-                        latents.append(self.wm.latent(h, z)[0])
+                        latents.append(self.wm.latent(h, z, IMAGINE)[0])
                     hs.append(h)
                     zs.append(z)
                     indices.append(index)

@@ -6,10 +6,17 @@ actor learns from and the batch the critic learns from; it may select trajectori
 :meth:`ImaginedBatch.take`, reweight them (``weights``), or pass the same batch to both. Contract::
 
     actor_batch, critic_batch = split(batch)      # both ImaginedBatch; take() keeps shapes consistent
+    actor_batch, critic_batch, feedback = split(batch)   # ... and feedback of its own for the replay selector:
+                                                         # name -> (N,) values, one per imagined trajectory
+
+A split's feedback reaches the selector with the agent's (:mod:`.replay`), reshaped to the replayed (B, T) of
+the steps the trajectories started from (DOPS writes its TD-error priorities back this way); its names must not
+be the agent's own.
 
 Gradient semantics are the caller's: ``feats``/``returns`` carry the graph needed for dynamics backprop
 (continuous actions); everything else is detached. ``start_index`` maps trajectory n back to the replayed
-(batch row, time step) it started from, as the flat index b * T + t.
+(batch row, time step) it started from, as the flat index b * T + t, and ``source`` (when the batch was drawn
+from several samplers) which sampler drew that row.
 """
 
 from __future__ import annotations
@@ -36,6 +43,7 @@ class ImaginedBatch:
     policy_entropy: torch.Tensor | None = None  # (H, N) H[π(· | s_t)]
     critic_out: torch.Tensor | None = None      # (H, N, bins or 1) critic outputs at s_0..s_{H-1}
     slow_values: torch.Tensor | None = None     # (H, N) slow-critic values at s_0..s_{H-1} (detached)
+    source: torch.Tensor | None = None          # (N,) which sampler drew the start state's row (a mixture's)
 
     @property
     def size(self) -> int:
@@ -47,7 +55,7 @@ class ImaginedBatch:
         for f in fields(self):
             value = getattr(self, f.name)
             if value is not None:
-                out[f.name] = value[index] if f.name == "start_index" else value[:, index]
+                out[f.name] = value[index] if f.name in ("start_index", "source") else value[:, index]
         return replace(self, **out)
 
 

@@ -9,6 +9,11 @@ override (``size`` as a dict of :class:`~.config.ModelSize` fields):
 - ``observation``: ``vector`` (default; NovGrid's flattened 7×7×3 symbolic view, dm_control's state) or
   ``pixels`` (NovGrid only: the agent's partial view rendered as a 56×56 RGB image, 8-pixel tiles).
 
+Agents of the family are :data:`VARIANTS`: each names its version (V3 or V2) and how it builds its seams (replay
+selector, bottleneck, behaviour split, info fields kept in the replay) from the run's spec, its resolved
+:class:`DreamerConfig` and its own ``agent_kwargs`` (the variant's ``options``, with their defaults). Chapter 5's
+and 7's agents are variants like ``dreamerv3``: a new entry here and its name in ``otta_lib.agents.FAMILIES``.
+
 A Dreamer run's episode table has, besides every run's columns and ``world_model_updates``, the agent's
 diagnostics (:data:`~.agent.DIAGNOSTICS`: ``critic_value``, ``policy_entropy``, ``reward_bias_at_zero``,
 ``wm_loss``, ``critic_value_max``), each row reading the latest 50-update window that ended at or before its env step.
@@ -16,7 +21,8 @@ diagnostics (:data:`~.agent.DIAGNOSTICS`: ``critic_value``, ``policy_entropy``, 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
+from typing import Callable
 
 import numpy as np
 
@@ -28,20 +34,48 @@ PIXEL_TILE = 8  # 7 tiles of the agent's view × 8 px = 56, which halves three t
 _OWN = ("preset", "domain", "observation")
 
 
+def no_seams(spec, config, options) -> dict:
+    """DreamerV3 / V2 as published: uniform replay, no bottleneck, actor and critic on every trajectory."""
+    return {}
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One agent of the family: its Dreamer ``version``, its own ``options`` (name -> default, set through
+    ``agent_kwargs``) and ``seams(spec, config, options) -> dict`` of :class:`~.agent.DreamerAgent` keyword
+    arguments (``selector``, ``bottleneck``, ``behaviour_split``, ``info_fields``)."""
+
+    version: str
+    seams: Callable[..., dict] = no_seams
+    options: dict = field(default_factory=dict)
+
+
+VARIANTS: dict[str, Variant] = {"dreamerv3": Variant("v3"), "dreamerv2": Variant("v2")}
+
+
+def variant(agent: str) -> Variant:
+    if agent not in VARIANTS:
+        raise ValueError(f"unknown Dreamer variant {agent!r}; allowed: {sorted(VARIANTS)}")
+    return VARIANTS[agent]
+
+
 @dataclass(frozen=True)
 class DreamerAgentConfig:
-    """Dreamer's hyper-parameters and the observation it learns from."""
+    """Dreamer's hyper-parameters, the observation it learns from and the variant's own options."""
 
     dreamer: DreamerConfig
     observation: str
+    options: dict = field(default_factory=dict)
 
 
 def make_config(spec) -> DreamerAgentConfig:
     kwargs = dict(spec.agent_kwargs)
-    allowed = sorted((*_OWN, *(f.name for f in fields(DreamerConfig) if f.name != "version")))
+    own = variant(spec.agent)
+    allowed = sorted((*_OWN, *own.options, *(f.name for f in fields(DreamerConfig) if f.name != "version")))
     unknown = sorted(set(kwargs) - set(allowed))
     if unknown:
         raise ValueError(f"unknown {spec.agent} hyper-parameters {unknown}; allowed: {allowed}")
+    options = {name: kwargs.pop(name, default) for name, default in own.options.items()}
     preset = kwargs.pop("preset", spec.scale)
     observation = kwargs.pop("observation", "vector")
     if observation not in OBSERVATIONS:
@@ -51,12 +85,12 @@ def make_config(spec) -> DreamerAgentConfig:
                          f"(observation='vector'), not pixels")
     if isinstance(kwargs.get("size"), dict):
         kwargs["size"] = ModelSize(**kwargs["size"])
-    if spec.agent == "dreamerv2":
+    if own.version == "v2":
         domain = kwargs.pop("domain", "dmc" if spec.is_control else "atari")
-        return DreamerAgentConfig(DreamerConfig.v2(preset, domain, **kwargs), observation)
+        return DreamerAgentConfig(DreamerConfig.v2(preset, domain, **kwargs), observation, options)
     if "domain" in kwargs:
-        raise ValueError("domain picks a column of DreamerV2's hyper-parameter table; dreamerv3 has one setting")
-    return DreamerAgentConfig(DreamerConfig.v3(preset, **kwargs), observation)
+        raise ValueError(f"domain picks a column of DreamerV2's hyper-parameter table; {spec.agent} has one setting")
+    return DreamerAgentConfig(DreamerConfig.v3(preset, **kwargs), observation, options)
 
 
 def check(spec) -> None:
@@ -125,7 +159,8 @@ def build(spec, config: DreamerAgentConfig):
     from otta_lib.agents.dreamer.agent import DreamerAgent
 
     venv = envs.make_train_venv(spec, _wrappers(spec, config))
-    return RunDreamer(DreamerAgent(venv, config.dreamer, spec.seed))
+    seams = variant(spec.agent).seams(spec, config.dreamer, dict(config.options))
+    return RunDreamer(DreamerAgent(venv, config.dreamer, spec.seed, **seams))
 
 
 def make_eval_env(spec, config: DreamerAgentConfig):
