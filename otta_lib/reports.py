@@ -2,10 +2,13 @@
 
 Regenerating a chapter is all-or-nothing and repeatable:
 
-* arguments are checked before anything runs (:func:`check_report_arguments`);
+* arguments are checked before anything runs (:func:`check_report_arguments`), among them that every run in
+  the folder is of the chapter's experiment at the scale the report claims (:func:`check_runs_scope`), and that
+  the notebook and figures can be written where they go (:func:`check_destination`);
 * the notebook executes into a temporary notebook file and a temporary figures folder, and its notebook and the
-  files it wrote are moved into place only when every cell ran, so a failed report leaves the committed notebook
-  and ``figures/`` as they were;
+  files it wrote are moved into place only when every cell ran, as one step that is undone on failure
+  (:func:`_place_all`), so a failed report leaves the committed notebook and ``figures/`` as they were; the
+  temporary folder is removed on every path;
 * what an execution leaves that is not a function of the data and parameters (timestamps, durations, machine
   paths, papermill's fresh cell id, floating-point noise in the last digits of the tables) is normalised here, in
   one place (:func:`normalise_notebook`, :func:`normalise_csv`), so executing a chapter twice on the same data
@@ -24,7 +27,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from otta_lib.experiments.storage import SCALES
+from otta_lib.experiments.storage import SCALES, read_manifest
 
 REPO = Path(__file__).resolve().parent.parent
 # The id of the cell papermill injects with the parameters. papermill gives it a fresh random id on every
@@ -45,13 +48,13 @@ _NUMBER = re.compile(r"[+-]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][+-]?\d+)?")
 
 
 class ReportError(RuntimeError):
-    """A chapter notebook failed to execute; nothing it would have written was moved into place.
+    """A chapter notebook failed to execute or to be placed; nothing it would have written was moved into place.
 
-    ``executed`` is the failed execution (the notebook with the error in its cell), kept in a temporary folder
-    for reading; nothing removes it.
+    ``executed`` is the failed execution when a cell failed (the ``nbformat`` notebook with the error in its
+    cell, in memory: its temporary folder is removed like every other), else ``None``.
     """
 
-    def __init__(self, message: str, executed: Path):
+    def __init__(self, message: str, executed=None):
         super().__init__(message)
         self.executed = executed
 
@@ -95,13 +98,61 @@ def default_data_dir(chapter: str, scale: str) -> Path:
     return REPO / "data" / "runs" / get_chapter(chapter).experiment / scale
 
 
+def foreign_runs(data_dir, experiment: str, scale: str) -> dict[tuple, list[str]]:
+    """The runs in ``data_dir`` whose manifests say they are of another experiment or scale than ``experiment``
+    at ``scale``: ``{(their experiment, their scale): [run ids]}``, empty when there are none.
+
+    Read from the manifests' specs only (cheap: no shard is opened). A run without a readable manifest is not
+    listed: it is not a valid run, and the reader refuses it by name when the notebook reads the folder.
+    """
+    found = {}
+    data_dir = Path(data_dir)
+    # hidden files are writes in progress and claims, not runs (as the storage's scan reads them)
+    for path in sorted(p for p in data_dir.glob("*.json") if not p.name.startswith(".")):
+        try:
+            manifest = read_manifest(data_dir, path.stem)
+        except ValueError:
+            continue
+        spec = (manifest or {}).get("spec")
+        if not isinstance(spec, dict):
+            continue
+        scope = (spec.get("experiment"), spec.get("scale"))
+        if scope != (experiment, scale):
+            found.setdefault(scope, []).append(path.stem)
+    return found
+
+
+def _some(names: list[str], shown: int = 3) -> str:
+    """``names`` for one line: the first ``shown`` and how many more."""
+    more = f" and {len(names) - shown} more" if len(names) > shown else ""
+    return ", ".join(names[:shown]) + more
+
+
+def check_runs_scope(chapter: str, scale: str, data_dir) -> None:
+    """Refuse a run folder holding any run that is not of ``chapter``'s experiment at ``scale``.
+
+    A chapter built from such runs would show another study's numbers, or one scale's numbers labelled as
+    another's. The ``ValueError`` is one line naming the foreign runs, what they are, and what is allowed.
+    """
+    experiment = get_chapter(chapter).experiment
+    found = foreign_runs(data_dir, experiment, scale)
+    if not found:
+        return
+    count = sum(len(ids) for ids in found.values())
+    what = "; ".join(f"{_some(ids)} ({e!r} at {s!r} scale)" for (e, s), ids in sorted(found.items(), key=str))
+    raise ValueError(f"{data_dir}: {count} run{'s are' if count > 1 else ' is'} not of chapter {chapter!r} at "
+                     f"{scale!r} scale: {what}; allowed: only runs of experiment {experiment!r} at scale "
+                     f"{scale!r} (pass the folder of those runs, or the scale they have)")
+
+
 def check_report_arguments(chapter: str, scale: str, reps, data_dir=None) -> Path:
     """Check a report's arguments before anything executes; returns the run folder it will read.
 
-    Raises ``ValueError`` for an unknown chapter or scale or a ``reps`` that is not a positive integer, and
-    ``FileNotFoundError`` when the run folder does not exist or holds no run shard (``*.parquet``), saying how
-    to produce the runs. Whether the shards are valid runs is checked by the notebook when it reads them (a
-    failure there moves nothing into place either).
+    Raises ``ValueError`` for an unknown chapter or scale, a ``reps`` that is not a positive integer, or a run
+    folder holding runs of another experiment or scale (:func:`check_runs_scope`), and ``FileNotFoundError``
+    when the run folder does not exist or holds no run shard (``*.parquet``), saying how to produce the runs.
+    Whether the shards are valid runs is checked by the notebook when it reads them, with the chapter's
+    experiment and scale (a failure there moves nothing into place either).
     """
     get_chapter(chapter)
     check_scale(scale)
@@ -115,6 +166,7 @@ def check_report_arguments(chapter: str, scale: str, reps, data_dir=None) -> Pat
     if not any(not p.name.startswith(".") for p in data.glob("*.parquet")):
         raise FileNotFoundError(f"{data}: no run shards (*.parquet) for chapter {chapter!r} at {scale!r} scale; "
                                 f"{hint}")
+    check_runs_scope(chapter, scale, data)
     return data
 
 
@@ -194,26 +246,117 @@ def normalise_csv(path) -> bool:
 
 
 # ------------------------------------------------------------------------------------------------ moving in
-def _place(src: Path, dest: Path) -> bool:
-    """Put ``src``'s bytes at ``dest`` atomically (temporary file beside ``dest``, then rename).
+def check_destination(path, *, folder: bool = False) -> Path:
+    """Refuse a destination a report cannot write, before anything runs or moves; returns ``path``.
 
-    A ``dest`` that already holds the same bytes is not touched (returns ``False``), so an unchanged figure
-    keeps its modification time.
+    A file destination (``folder=False``) must not be a folder; a folder destination must not be a file. Where
+    entries are made (the folder itself, or a file's folder; or, where those do not exist yet, the nearest
+    existing folder above, in which the missing ones will be made) must be a writable folder. Raises
+    ``ValueError`` (a folder where a file goes), ``NotADirectoryError`` (a file where a folder goes) or
+    ``PermissionError`` (not writable), each one line naming ``path``.
     """
-    data = src.read_bytes()
-    if dest.is_file() and dest.read_bytes() == data:
-        return False
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.tmp-", dir=dest.parent)
+    path = Path(path)
+    if not folder and path.is_dir():
+        raise ValueError(f"{path}: is a folder; a report writes its notebook to a file path (e.g. "
+                         f"{path / 'chapter.ipynb'})")
+    parent = path if folder else path.parent
+    # exists() is False below a file (NotADirectoryError is swallowed), so this stops at the file
+    existing = next(p for p in (parent, *parent.parents) if p.exists())
+    if not existing.is_dir():
+        raise NotADirectoryError(f"{path}: {existing} is a file, not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise PermissionError(f"{path}: {existing} is not writable")
+    return path
+
+
+class _Unplaced(Exception):
+    """Moving files into place failed (``cause``, an ``OSError``) and was undone, except ``unrestored``:
+    ``[(destination, where its old bytes are, or None when the new file could not be removed)]``."""
+
+    def __init__(self, cause: OSError, unrestored: list):
+        super().__init__(str(cause))
+        self.cause, self.unrestored = cause, unrestored
+
+
+def _beside(dest: Path, kind: str) -> Path:
+    """A fresh hidden file beside ``dest`` (``.NAME.KIND-XXXX``): same folder, so renames to ``dest`` are atomic."""
+    fd, name = tempfile.mkstemp(prefix=f".{dest.name}.{kind}-", dir=dest.parent)
+    os.close(fd)
+    return Path(name)
+
+
+def _make_folders(folder: Path) -> list[Path]:
+    """Make ``folder`` and its missing parents; returns those it made, outermost first (to undo)."""
+    made = []
+    for path in [p for p in (folder, *folder.parents) if not p.exists()][::-1]:
+        try:
+            path.mkdir()
+        except FileExistsError:
+            continue  # made meanwhile by another process: not ours to remove
+        made.append(path)
+    return made
+
+
+def _place_all(moves: list[tuple[Path, Path]]) -> list[Path]:
+    """Put every ``src``'s bytes at its ``dest``, all of them or none; returns the destinations that changed.
+
+    A ``dest`` already holding the same bytes is not touched (an unchanged figure keeps its modification
+    time). Every other destination is checked first (:func:`check_destination`); then every new file is
+    written beside its destination (where a full disk or an unwritable folder fails, before any destination
+    changed); only then does each replace its destination, the old file set aside beside it until all are in
+    place. A failure on the way undoes everything done (old files back, new files, staged files and the
+    folders made removed) and raises :class:`_Unplaced`.
+    """
+    pending = [(src, dest) for src, dest in moves if not (dest.is_file() and dest.read_bytes() == src.read_bytes())]
+    for _, dest in pending:
+        check_destination(dest)
+    made, staged, replaced = [], [], []  # replaced: (dest, its old file set aside, or None: it had none)
     try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, dest)
+        for src, dest in pending:
+            made += _make_folders(dest.parent)
+            tmp = _beside(dest, "tmp")
+            staged.append((tmp, dest))
+            shutil.copyfile(src, tmp)
+            os.chmod(tmp, 0o644)
+        for tmp, dest in staged:
+            replaced.append((dest, _set_aside(dest) if dest.exists() else None))
+            os.replace(tmp, dest)
+    except OSError as err:
+        raise _Unplaced(err, _undo(made, staged, replaced)) from err
+    for _, old in replaced:
+        if old is not None:
+            old.unlink(missing_ok=True)  # every new file is in place: the old ones are no longer needed
+    return [dest for _, dest in pending]
+
+
+def _set_aside(dest: Path) -> Path:
+    """Rename ``dest`` to a fresh hidden file beside it and return that; on failure ``dest`` is as it was."""
+    old = _beside(dest, "old")
+    try:
+        os.replace(dest, old)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        old.unlink(missing_ok=True)
         raise
-    return True
+    return old
+
+
+def _undo(made: list[Path], staged: list, replaced: list) -> list:
+    """Put back what :func:`_place_all` had done when it failed; returns what could not be put back."""
+    unrestored = []
+    for dest, old in reversed(replaced):
+        try:
+            if old is None:
+                dest.unlink(missing_ok=True)
+            else:
+                os.replace(old, dest)
+        except OSError:
+            unrestored.append((dest, old))
+    for path in [tmp for tmp, _ in staged] + list(reversed(made)):
+        try:
+            path.rmdir() if path.is_dir() else path.unlink(missing_ok=True)
+        except OSError:
+            pass  # a folder that is not empty: something else wrote there meanwhile
+    return unrestored
 
 
 def _relative_to_notebooks(path: Path) -> str:
@@ -235,12 +378,13 @@ def execute_notebook(chapter: str, scale: str = "small", *, reps: int = 2000, da
     cell, so a test can run it on other data into a temporary folder. ``progress`` shows papermill's progress
     bar on the terminal; the notebook's own ``progress`` parameter is always ``False`` (no bars in its outputs).
 
-    All or nothing: the arguments are checked first (:func:`check_report_arguments`); the notebook executes
-    into a temporary notebook and figures folder; only when every cell ran are the notebook (normalised,
+    All or nothing: the arguments (:func:`check_report_arguments`: among them, only runs of the chapter's
+    experiment at ``scale``) and the destinations are checked first; the notebook executes into a temporary
+    notebook and figures folder; only when every cell ran are the notebook (normalised,
     :func:`normalise_notebook`) and the files the notebook wrote (tables normalised, :func:`normalise_csv`)
-    moved to ``output`` and ``figures_dir``. Files already in ``figures_dir`` that this execution did not write
-    stay. A failed cell raises :class:`ReportError` naming the cell and its error, with ``output`` and
-    ``figures_dir`` untouched; the failed execution is kept in a temporary folder the message names.
+    moved to ``output`` and ``figures_dir``, as one step undone on failure. Files already in ``figures_dir``
+    that this execution did not write stay. A failed cell or placement raises a one-line :class:`ReportError`
+    naming the cause, with ``output`` and ``figures_dir`` untouched (the failed execution is its ``executed``).
     """
     spec = get_chapter(chapter)
     data = check_report_arguments(chapter, scale, reps, data_dir)
@@ -261,42 +405,67 @@ def run_notebook(source: Path, output: Path, figures: Path, recorded: dict, over
 
     ``recorded`` are the parameters the executed notebook shows (paths relative to ``notebooks/``);
     ``overrides`` replace some of them for the execution only (e.g. absolute data paths); ``figures_dir`` always
-    points the execution at a temporary folder. Only when every cell ran are the notebook (normalised) and the
-    files it wrote (CSV tables normalised) moved into place; a failed cell raises :class:`ReportError` naming
-    ``label``, the cell and its error, and leaves ``output`` and ``figures`` untouched.
+    points the execution at a temporary folder. ``output`` and ``figures`` are checked before it executes
+    (:func:`check_destination`). Only when every cell ran are the notebook (normalised) and the files it wrote
+    (CSV tables normalised) moved into place, as one step undone on failure (:func:`_place_all`). A failed
+    cell, or an ``OSError`` while executing or moving (a full disk, an unwritable folder), raises a one-line
+    :class:`ReportError` naming ``label`` and the cause, with ``output`` and ``figures`` as they were. The
+    temporary folder is removed whatever happens.
     """
     import nbformat
     import papermill
     from papermill.exceptions import PapermillExecutionError
 
-    work = Path(tempfile.mkdtemp(prefix=f"otta-report-{source.stem}-"))
-    executed, work_figures = work / source.name, work / "figures"
-    work_figures.mkdir()
+    output, figures = check_destination(output), check_destination(figures, folder=True)
+    unchanged = f"{output} and {figures} are unchanged"
     try:
-        papermill.execute_notebook(str(source), str(executed),
-                                   parameters={**recorded, **overrides, "figures_dir": str(work_figures)},
-                                   kernel_name="python3", cwd=str(REPO / "notebooks"), progress_bar=progress)
-    except PapermillExecutionError as e:
-        raise ReportError(f"{source.name} ({label}) failed in cell In [{e.exec_count}]: "
-                          f"{e.ename}: {e.evalue}\n{output} and {figures} are unchanged; the failed execution "
-                          f"is {executed}", executed) from None
-    except BaseException:
-        shutil.rmtree(work, ignore_errors=True)
-        raise
+        work = Path(tempfile.mkdtemp(prefix=f"otta-report-{source.stem}-"))
+    except OSError as err:
+        raise ReportError(f"{source.name} ({label}) could not start: {err}; {unchanged}") from err
     try:
-        nb = normalise_notebook(nbformat.read(executed, as_version=4), recorded)
-        written = sorted(p for p in work_figures.rglob("*") if p.is_file())
-        for path in written:
-            if path.suffix == ".csv":
-                normalise_csv(path)
-        staged = work / "normalised.ipynb"
-        nbformat.write(nb, staged)
-        for path in written:
-            _place(path, figures / path.relative_to(work_figures))
-        _place(staged, output)
+        executed, work_figures = work / source.name, work / "figures"
+        try:
+            work_figures.mkdir()
+            papermill.execute_notebook(str(source), str(executed),
+                                       parameters={**recorded, **overrides, "figures_dir": str(work_figures)},
+                                       kernel_name="python3", cwd=str(REPO / "notebooks"), progress_bar=progress)
+        except PapermillExecutionError as err:
+            raise ReportError(f"{source.name} ({label}) failed in cell In [{err.exec_count}]: {err.ename}: "
+                              f"{err.evalue}; {unchanged}", _read_failed(executed)) from err
+        except OSError as err:
+            raise ReportError(f"{source.name} ({label}) could not execute: {err}; {unchanged}") from err
+        try:
+            nb = normalise_notebook(nbformat.read(executed, as_version=4), recorded)
+            written = sorted(p for p in work_figures.rglob("*") if p.is_file())
+            for path in written:
+                if path.suffix == ".csv":
+                    normalise_csv(path)
+            staged = work / "normalised.ipynb"
+            nbformat.write(nb, staged)
+            # the notebook last: a reader who sees the new notebook finds its figures already there
+            _place_all([(path, figures / path.relative_to(work_figures)) for path in written] + [(staged, output)])
+        except OSError as err:
+            raise ReportError(f"{source.name} ({label}) was not placed: {err}; {unchanged}") from err
+        except _Unplaced as err:
+            if not err.unrestored:
+                raise ReportError(f"{source.name} ({label}) was not placed: {err.cause}; {unchanged}") from err
+            lost = ", ".join(f"{dest} (its old file is {old})" if old else f"{dest} (new, not removed)"
+                             for dest, old in err.unrestored)
+            raise ReportError(f"{source.name} ({label}) was not placed: {err.cause}; could not put back "
+                              f"{lost}") from err
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return output
+
+
+def _read_failed(executed: Path):
+    """The failed execution papermill wrote (the notebook with the error in its cell), or ``None``."""
+    import nbformat
+
+    try:
+        return nbformat.read(executed, as_version=4)
+    except Exception:  # papermill failed before writing it, or wrote half: the error message says enough
+        return None
 
 
 def reproduce(scale: str = "small", *, executor: str = "serial", workers: int = 1, reps: int = 2000,

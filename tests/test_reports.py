@@ -102,12 +102,9 @@ def test_a_failed_cell_moves_nothing_into_place(copies, tmp_path):
     with pytest.raises(ReportError, match=r"01_novgrid.ipynb \(novgrid, smoke scale\) failed in cell In \[\d+\]: "
                                           r"InvalidRunsError") as failure:
         execute_notebook("novgrid", "smoke", reps=50, data_dir=bad, output=notebook, figures_dir=figures)
-    try:
-        assert snapshot(notebook, figures) == before
-        failed = nbformat.read(failure.value.executed, as_version=4)  # kept for reading, with the error in it
-        assert any(o.get("output_type") == "error" for c in failed.cells for o in c.get("outputs", []))
-    finally:
-        shutil.rmtree(failure.value.executed.parent, ignore_errors=True)
+    assert snapshot(notebook, figures) == before
+    failed = failure.value.executed  # kept for reading (in memory), with the error in it
+    assert any(o.get("output_type") == "error" for c in failed.cells for o in c.get("outputs", []))
 
 
 # ------------------------------------------------------------------------------------------------ normalising
