@@ -18,6 +18,12 @@ env steps/s of ``learn`` during prefill (RSSM filter + random action + env step,
 network passes). Peak RSS is the process's maximum resident set (``resource.getrusage``), so it is the largest
 of all the configurations measured before it.
 
+For the preset sizes (one thread) it also measures how close an update comes to the machine's own limit: the
+matmul FLOPs of one full update (``torch.utils.flop_counter``, forward and backward) over the CPU time of an
+update, as a fraction of the rate one core reaches doing only those matmuls, at the same shapes and counts, in
+the same process just after (:func:`flop_fraction`). A fraction near 1 leaves nothing to gain but fewer FLOPs;
+a small one says the time goes to everything else (Python, small ops, sampling, the optimiser).
+
 On a machine shared with other jobs, two torch threads are far slower than one (OpenMP threads wait on each
 other when either is descheduled), and the same update has taken 1.2 and 2.9 CPU-s on this machine an hour
 apart. So these numbers are never compared with another implementation's published rate: sheeprl runs side by
@@ -26,6 +32,7 @@ side with ours, in the same session, in ``make bench-peers`` (:mod:`otta_lib.ben
 
 from __future__ import annotations
 
+import collections
 import json
 import os
 import platform
@@ -99,7 +106,7 @@ def _config(size: str, version: str = "v3"):
 
 
 def measure(size: str, task: str, updates: int = 10, prefill: int = 2048, threads: int = 1,
-            n_envs: int = 3, seed: int = 0, version: str = "v3") -> dict:
+            n_envs: int = 3, seed: int = 0, version: str = "v3", with_flops: bool = False) -> dict:
     """Time one (size, task) configuration; see the module docstring."""
     from otta_lib.agents.dreamer import DreamerAgent
 
@@ -113,22 +120,21 @@ def measure(size: str, task: str, updates: int = 10, prefill: int = 2048, thread
     act_cpu_rate = agent.env_steps / (time.process_time() - cpu0)
 
     sample_s = []
+    replay_sample = agent.replay.sample
 
-    def sample():
+    def sample(*args):
         t0 = time.perf_counter()
-        out = agent.replay.sample(config.batch_size, agent.rng)
+        out = replay_sample(*args)
         sample_s.append(time.perf_counter() - t0)
         return out
 
+    agent.replay.sample = sample
+
     def wm_only():
-        _, batch = sample()
+        _, batch = agent.replay.sample(config.batch_size, agent.rng)
         agent._world_model_step(batch)
 
-    def full():
-        starts, batch = sample()
-        h, z, cont, per_step = agent._world_model_step(batch)
-        td = agent._behaviour_step(h, z, cont)
-        agent.replay.selector.update(starts, {"wm_loss": per_step, "td_error": td})
+    full = agent._update          # the whole update as a run makes it, the selector's feedback included
 
     rates = {}
     for name, fn in (("world_model", wm_only), ("full", full)):
@@ -140,8 +146,9 @@ def measure(size: str, task: str, updates: int = 10, prefill: int = 2048, thread
         elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
         rates[name] = {"updates_per_s": updates / elapsed, "s_per_update": elapsed / updates,
                        "cpu_s_per_update": cpu / updates, "sampling_share": float(np.sum(sample_s) / elapsed)}
+    flops = flop_fraction(agent, rates["full"]["cpu_s_per_update"]) if with_flops else {}
     agent.close()
-    row = {"version": version, "size": size, "task": task, "threads": threads, "n_envs": n_envs, "parameters": int(params),
+    row = {**flops, "version": version, "size": size, "task": task, "threads": threads, "n_envs": n_envs, "parameters": int(params),
            "batch": [config.batch_size, config.seq_len], "horizon": config.horizon,
            "model": config.size.__dict__, "acting_env_steps_per_s": act_rate,
            "acting_env_steps_per_cpu_s": act_cpu_rate,
@@ -153,6 +160,62 @@ def measure(size: str, task: str, updates: int = 10, prefill: int = 2048, thread
            "replay_sampling_share_of_update": rates["full"]["sampling_share"],
            "peak_rss_mib_so_far": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
     return row
+
+
+def _matmul_ops():
+    from torch.ops import aten
+
+    return {aten.mm.default: (0, 1), aten.addmm.default: (1, 2), aten.bmm.default: (0, 1)}
+
+
+def _matmul_shapes(agent) -> collections.Counter:
+    """The (a, b) shapes of every matmul one full update makes (forward and backward), with their counts."""
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    ops, shapes = _matmul_ops(), collections.Counter()
+
+    class Shapes(TorchDispatchMode):
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            if func in ops:
+                i, j = ops[func]
+                shapes[(func.__name__, tuple(args[i].shape), tuple(args[j].shape))] += 1
+            return func(*args, **(kwargs or {}))
+
+    with Shapes():
+        agent._update()
+    return shapes
+
+
+def _matmul_seconds(shapes: collections.Counter, repeats: int = 5) -> tuple[float, float]:
+    """(FLOPs, best CPU seconds over ``repeats``) of running every matmul in ``shapes`` as many times as counted."""
+    generator = torch.Generator().manual_seed(0)
+    work = [(torch.randn(a, generator=generator), torch.randn(b, generator=generator), n)
+            for (_, a, b), n in shapes.items()]
+    total = sum(2 * np.prod(a.shape) * b.shape[-1] * n for a, b, n in work)
+    best = np.inf
+    for _ in range(repeats):
+        c0 = time.process_time()
+        for a, b, n in work:
+            for _ in range(n):
+                torch.matmul(a, b)
+        best = min(best, time.process_time() - c0)
+    return float(total), float(best)
+
+
+def flop_fraction(agent, cpu_s_per_update: float) -> dict:
+    """The matmul FLOPs of one full update, the rate one core reaches on those matmuls alone, and the fraction
+    of that rate the whole update achieves (see the module docstring)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        agent._update()
+    flops = float(counter.get_total_flops())
+    shapes = _matmul_shapes(agent)
+    matmul_flops, matmul_s = _matmul_seconds(shapes)
+    peak = matmul_flops / matmul_s
+    return {"flops_per_update": flops, "matmul_calls_per_update": int(sum(shapes.values())),
+            "matmul_peak_flops_per_cpu_s": peak, "update_flops_per_cpu_s": flops / cpu_s_per_update,
+            "flop_fraction_of_peak": flops / cpu_s_per_update / peak}
 
 
 def main(out: str = "data/bench/dreamer.json", size: str = "small", updates: int = 6, xs_updates: int = 3,
@@ -167,8 +230,12 @@ def main(out: str = "data/bench/dreamer.json", size: str = "small", updates: int
     rows = []
     for version, s, task, threads in plan:
         rows.append(measure(s, task, updates=xs_updates if s == "xs" else updates, threads=threads,
-                            version=version))
+                            version=version, with_flops=s == size))
         r = rows[-1]
+        if "flop_fraction_of_peak" in r:
+            print(f"{version} {s:>6} {task:<15} {r['flops_per_update'] / 1e9:.3f} GFLOP per update; one core's "
+                  f"matmul rate at its shapes {r['matmul_peak_flops_per_cpu_s'] / 1e9:.2f} GFLOP/s; the update "
+                  f"reaches {r['update_flops_per_cpu_s'] / 1e9:.2f} GFLOP/s = {100 * r['flop_fraction_of_peak']:.1f}%")
         print(f"{version} {s:>6} {task:<15} {threads}thr {r['parameters'] / 1e6:6.2f}M params: "
               f"wm {r['world_model_updates_per_s']:6.2f}/s, full {r['full_updates_per_s']:6.2f}/s "
               f"({r['s_per_full_update']:.3f} s; CPU {r['full_cpu_s_per_update']:.3f} s), sampling {100 * r['replay_sampling_share_of_update']:.2f}%, "
