@@ -102,16 +102,30 @@ def _run(args) -> int:
 
     specs = sweep(args.experiment, args.scale, seeds=args.seeds, agents=args.agents, envs=args.envs)
     out = args.out or f"data/runs/{args.experiment}/{args.scale}"
+    # Specs foreign to the folder, replacing finished runs without --replace, or a folder that cannot be written
+    # raise before anything runs (one line, exit 2, from main()).
     report = run_sweep(specs, out, executor=args.executor, workers=args.workers, progress=not args.no_progress,
-                       address=args.address)
+                       address=args.address, replace=args.replace)
     print(f"{args.experiment} at {args.scale} scale into {out}: {report}")
+    if report.unstored:  # computed but not stored: an error of the machine, not of a run (exit 2, one line)
+        run_id, why = next(iter(report.unstored.items()))
+        print(f"otta run: error: {len(report.unstored)} run(s) could not be stored in {out}, e.g. {run_id}: {why}",
+              file=sys.stderr)
+        return 2
     return 1 if report.failed else 0
 
 
 def _validate(args) -> int:
-    """Every run in the folder through the readers' own check; lists every bad file, exit 1 if there is one."""
-    from otta_lib.experiments.storage import scan
+    """Every run in the folder through the readers' own check; lists every bad file, exit 1 if there is one.
+    With ``--rehash``, first records the shard hash of every valid run whose manifest has none, and says which."""
+    from otta_lib.experiments.storage import rehash, scan
 
+    if args.rehash:
+        hashed = rehash(args.dir, experiment=args.experiment, scale=args.scale)
+        named = ", ".join(hashed[:5]) + (f", ... ({len(hashed) - 5} more)" if len(hashed) > 5 else "")
+        print(f"{args.dir}: recorded the shard_sha256 of {len(hashed)} run(s)"
+              + (f": {named} (their manifests had none; the runs pass every other check)" if hashed else
+                 " (no valid run lacked one)"))
     runs, problems = scan(args.dir, experiment=args.experiment, scale=args.scale)
     for run_id, table in runs.items():
         print(f"{run_id}: {len(table)} episodes, ok")
@@ -134,11 +148,21 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _duration(text: str) -> float | None:
+    from otta_lib.agents.deadline import parse_duration
+
+    try:
+        return parse_duration(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
 def _report(args) -> int:
     from otta_lib.reports import execute_notebook
 
-    # A bad argument, missing runs or a failed cell (ReportError) raise before anything is written; main()
-    # turns them into one line on standard error.
+    # A bad argument, missing runs, runs of another experiment or scale, a destination that cannot be written,
+    # a failed cell or a failed placement (ReportError) raise with nothing written; main() turns them into one
+    # line on standard error.
     path = execute_notebook(args.chapter, args.scale, reps=args.reps, data_dir=args.data_dir,
                             figures_dir=args.figures_dir, output=args.out, progress=not args.no_progress)
     print(f"executed {path}")
@@ -149,7 +173,7 @@ def _reproduce(args) -> int:
     from otta_lib.reports import reproduce
 
     reproduce(args.scale, executor=args.executor, workers=args.workers, reps=args.reps,
-              progress=not args.no_progress)
+              progress=not args.no_progress, replace=args.replace)
     return 0
 
 
@@ -167,7 +191,8 @@ def _evaluate(args) -> int:
     # A bad factory or non-agent (ValueError), failed runs (RuntimeError) or a failed card cell (ReportError)
     # raise; main() turns them into one line on standard error.
     result = evaluate(args.agent, args.suite, name=args.name, out=args.out, executor=args.executor,
-                      workers=args.workers, reps=args.reps, progress=not args.no_progress, address=args.address)
+                      workers=args.workers, reps=args.reps, progress=not args.no_progress, address=args.address,
+                      run_timeout=args.run_timeout)
     print(result)
     return 0
 
@@ -187,6 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
     from otta_lib.experiments.storage import SCALES
     from otta_lib.reports import CHAPTERS
 
+    from otta_lib.agents.deadline import DEFAULT as RUN_TIMEOUT
     from otta_lib.experiments import EXPERIMENT_NAMES
 
     defaults = _HelpWithDefaults
@@ -233,7 +259,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated agents to keep, e.g. ppo,rnd (default: all of the preset's)")
     p.add_argument("--envs", type=_names, default=None,
                    help="comma-separated novelty names to keep, e.g. DoorKeyChange,LavaProof (default: all)")
-    p.add_argument("--out", default=None, help="the run folder (default: data/runs/EXPERIMENT/SCALE)")
+    p.add_argument("--out", default=None, help="the run folder (default: data/runs/EXPERIMENT/SCALE); specs of "
+                                               "another experiment or scale than its name says are refused")
+    p.add_argument("--replace", action="store_true",
+                   help="rerun specs whose run id holds a finished run of another spec or agent configuration; "
+                        "the old runs are moved to OUT/replaced/, not deleted (without it such a sweep is refused)")
     progress_flag(p)
     p = command("report", "execute a chapter notebook with papermill from the stored runs; on any failure the "
                           "notebook and figures are left as they were", _report)
@@ -253,6 +283,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where missing runs train")
     p.add_argument("--workers", type=_positive_int, default=1, help="runs in flight at once")
     p.add_argument("--reps", type=_positive_int, default=2000, help="bootstrap resamples, a positive integer")
+    p.add_argument("--replace", action="store_true",
+                   help="retrain runs made with another spec or agent configuration than the preset's now (a "
+                        "preset changed); the old runs are moved to replaced/ (without it such a sweep is refused)")
     progress_flag(p)
     p = command("site", "build the static offline HTML site of the executed notebooks", _site)
     p.add_argument("--out", default=None, help="the site folder (default: site/)")
@@ -274,6 +307,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--address", default=None, help="a Ray cluster's address (with --executor ray)")
     p.add_argument("--reps", type=_positive_int, default=2000,
                    help="bootstrap resamples of the card, a positive integer (50000 for the paper)")
+    p.add_argument("--run-timeout", type=_duration, default=RUN_TIMEOUT, metavar="DURATION",
+                   help="each run's wall-clock limit, e.g. 90m or 12h (or none); a run still going then is ended "
+                        f"and stored as failed with the reason (default: {RUN_TIMEOUT})")
     progress_flag(p)
     p = command("validate", "check every run in a run folder the way the notebooks read it; lists every invalid "
                             "file and exits 1 if there is one", _validate)
@@ -283,6 +319,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "else the folder's most common)")
     p.add_argument("--scale", default=None, choices=SCALES, help="the scale its runs must have (default: as "
                                                                   "--experiment)")
+    p.add_argument("--rehash", action="store_true",
+                   help="first record the shard's SHA-256 in every manifest that lacks one (written before shards "
+                        "were hashed) whose run passes every other check, and say which; once per such folder")
     return parser
 
 

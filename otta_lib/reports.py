@@ -469,10 +469,12 @@ def _read_failed(executed: Path):
 
 
 def reproduce(scale: str = "small", *, executor: str = "serial", workers: int = 1, reps: int = 2000,
-              progress: bool = True) -> None:
+              progress: bool = True, replace: bool = False) -> None:
     """For every chapter: run the missing shards of its sweep at ``scale``, then execute its notebook.
 
-    Finished runs are skipped, so on complete data this trains nothing; each notebook's execution is all or
+    Finished runs are skipped, so on complete data this trains nothing; a finished run of another spec or agent
+    configuration (a preset that changed) is retrained only with ``replace`` (the old run is kept in
+    ``replaced/``), else the sweep refuses before training anything; each notebook's execution is all or
     nothing (:func:`execute_notebook`), and regenerating from the same data writes the same bytes.
     """
     from otta_lib.experiments.executors import EXECUTORS, run_sweep
@@ -487,7 +489,7 @@ def reproduce(scale: str = "small", *, executor: str = "serial", workers: int = 
     for chapter in CHAPTERS.values():
         out = default_data_dir(chapter.name, scale)
         report = run_sweep(sweep(chapter.experiment, scale), out, executor=executor, workers=workers,
-                           progress=progress)
+                           progress=progress, replace=replace)
         print(f"{chapter.name}: {report}")
         if report.failed:
             raise RuntimeError(f"{chapter.name}: {len(report.failed)} runs failed; see their manifests in {out}")

@@ -154,8 +154,9 @@ SILENT = """
 
 @pytest.mark.parametrize("report, match", [
     ("pass", r"reported no episodes: learn\(\) returned without calling recorder\.step"),
+    # the env's episode ends are recorded, not the agent's: hiding them is a disagreement with the env
     ("recorder.step(step, rewards, dones & False, infos, self.venv.phase)",
-     r"reported no episodes: recorder\.step was called \d+ times .* no done flag was ever true"),
+     r"reported dones \[False, False\] at env step \d+, but the env returned \[True, True\]"),
 ])
 def test_an_agent_that_reports_no_episodes_fails_with_the_reason(tmp_path, report, match):
     from otta_lib.experiments.runner import execute

@@ -126,11 +126,20 @@ def test_a_copied_shard_does_not_merge_into_a_run_of_twice_the_episodes(folder):
         read_runs(folder)
 
 
+def plant(folder: Path, spec) -> None:
+    """Put a valid run of ``spec`` in ``folder`` past the writer (which refuses a run of another study there), as
+    a copy by hand would."""
+    elsewhere = folder.parent / f"elsewhere-{spec.run_id}"
+    store(elsewhere, spec)
+    for path in elsewhere.iterdir():
+        shutil.move(path, folder / path.name)
+
+
 def test_a_run_of_another_experiment_or_scale_is_not_counted(folder):
     foreign = replace(sweep("worldcloner", "smoke")[0])
-    store(folder, foreign)
+    plant(folder, foreign)
     other_scale = replace(SPEC, seed=7, scale="small")
-    store(folder, other_scale)
+    plant(folder, other_scale)
     with pytest.raises(InvalidRunsError) as err:
         read_runs(folder)
     assert set(err.value.problems) == {storage.shard_path(folder, foreign.run_id),
@@ -153,7 +162,7 @@ def test_validate_lists_every_bad_file_and_exits_nonzero(folder, capsys):
     _damage(folder, "manifest failed")
     m = storage.manifest_path(folder, run_id(1))
     m.write_text(m.read_text().replace('"spec_hash": "', '"spec_hash": "ff'))
-    store(folder, sweep("worldcloner", "smoke")[0])
+    plant(folder, sweep("worldcloner", "smoke")[0])
     assert main(["validate", str(folder)]) == 1
     out = capsys.readouterr().out
     assert f"{run_id(0)}.json: INVALID: manifest says status='failed'" in out
@@ -196,6 +205,20 @@ def test_the_shipped_runs_are_runs_of_their_presets():
         if experiment in COMPLETE:
             missing = sorted(set(preset) - set(stored))
             assert not missing, f"{folder}: the preset's runs not stored: {missing[:5]} ({len(missing)} in all)"
+
+
+def test_a_sweep_on_the_shipped_data_trains_nothing():
+    """``make reproduce`` on shipped data trains nothing: every preset run of the complete studies is one a sweep
+    skips, its spec and its agent configuration those the preset resolves to now (a config field added without
+    migrating the shipped manifests, data/migrations/, made 15 DreamerV2 runs read as stale)."""
+    from otta_lib.experiments.storage import run_problem
+
+    root = Path(__file__).resolve().parent.parent / "data" / "runs"
+    for experiment in COMPLETE:
+        folder = root / experiment / "small"
+        problems = {s.run_id: run_problem(folder, s) for s in sweep(experiment, "small")}
+        stale = {run_id: why for run_id, why in problems.items() if why is not None}
+        assert not stale, f"{folder}: {len(stale)} runs a sweep would train again, e.g. {next(iter(stale.items()))}"
 
 
 # ------------------------------------------------------------------------------------------------ resume

@@ -174,10 +174,10 @@ def writes(monkeypatch) -> list[tuple[str, int, bool]]:
     calls = []
     real = storage.write_result
 
-    def recording(out_dir, run_id, table, manifest):
+    def recording(out_dir, run_id, table, manifest, **kwargs):
         there = storage.shard_path(out_dir, run_id).exists() or storage.manifest_path(out_dir, run_id).exists()
         calls.append((run_id, os.getpid(), there))
-        real(out_dir, run_id, table, manifest)
+        return real(out_dir, run_id, table, manifest, **kwargs)
 
     monkeypatch.setattr(storage, "write_result", recording)
     return calls

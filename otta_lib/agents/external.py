@@ -4,8 +4,11 @@ A run of the family names its factory in ``agent_kwargs``: ``{"factory": "path/t
 "package.module:make", "name": "my-agent"}``. :func:`build` calls the factory with an :class:`AgentTask` (the
 spec's training vector env and what an agent may know of the run) and wraps what it returns in
 :class:`ExternalAgent`, which checks the :class:`~otta_lib.agents.base.Agent` protocol as the run goes, so that
-a broken agent fails with an error naming what is missing instead of deep inside the recorder. The page an
-outsider reads is ``docs/agent_protocol.md``.
+a broken agent fails with an error naming what is missing instead of deep inside the recorder. otta counts the
+run itself rather than trusting the agent's reports (:mod:`otta_lib.agents.meter`), and ends a run that outlives
+its wall-clock limit (:mod:`otta_lib.agents.deadline`). A file or module that raises on import, and a factory
+that raises, are a :class:`ProtocolError` naming it and the error. The page an outsider reads is
+``docs/agent_protocol.md``.
 
 The factory is resolved again in every process that builds the agent (a pool worker, a Ray task): only its
 reference travels with the spec, so a file path (or a module importable from the working directory) works with
@@ -42,8 +45,8 @@ class AgentTask:
     """What a factory is given to build an agent for one run.
 
     ``venv`` is the run's training vector env (stable-baselines3 ``VecEnv`` API, ``n_envs`` sub-envs, the
-    thesis's observation: NovGrid's flattened image, dm_control's state vector), with the novelty injected at a
-    step the agent is not told; ``venv.phase`` is its current phase (0 before the injection), which
+    thesis's observation: NovGrid's flattened image, dm_control's state vector; metered, see
+    :class:`~otta_lib.agents.meter.MeteredVecEnv`), with the novelty injected at a step the agent is not told; ``venv.phase`` is its current phase (0 before the injection), which
     ``recorder.step`` takes. ``seed`` seeds everything the agent draws (call ``venv.seed(seed)`` before the first
     reset, as SB3 does for its models). ``total_steps`` is the budget of real env steps, all sub-envs together.
     ``continuous`` is True on dm_control (``Box`` actions), False on NovGrid (``Discrete``).
@@ -77,10 +80,19 @@ def _file_module(path: Path):
     sys.modules[name] = module  # before exec: dataclasses and pickling look the module up while it runs
     try:
         spec.loader.exec_module(module)
+    except (Exception, SystemExit) as err:  # SystemExit: a sys.exit() at import must not end otta
+        del sys.modules[name]
+        raise _import_error(str(path), err) from err
     except BaseException:
         del sys.modules[name]
         raise
     return module
+
+
+def _import_error(what: str, err: BaseException) -> "ProtocolError":
+    """One line naming the file or module whose import raised, and the error (its traceback stays chained)."""
+    text = f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
+    return ProtocolError(f"importing {what} raised {text} (otta --debug shows where)")
 
 
 def _is_path(target: str) -> bool:
@@ -118,7 +130,9 @@ def load_factory(reference: str):
                 raise ProtocolError(f"agent factory {reference!r}: no module named {err.name!r} (give a file path "
                                     f"such as path/to/{target.split('.')[-1]}.py:{attr}, or install the module)"
                                     ) from None
-            raise
+            raise _import_error(target, err) from err
+        except (Exception, SystemExit) as err:
+            raise _import_error(target, err) from err
     factory = getattr(module, attr, None)
     if factory is None:
         defined = sorted(n for n, v in vars(module).items() if callable(v) and not n.startswith("_")
@@ -154,63 +168,65 @@ def check_agent(agent, reference: str) -> None:
 
 
 # ---------------------------------------------------------------------------------------------------- checking
-class _CountingRecorder:
-    """The run's recorder as the agent sees it: counts the agent's calls and the env steps it reports."""
-
-    def __init__(self, recorder):
-        self._recorder = recorder
-        self.calls = 0
-        self.env_step = 0
-
-    def step(self, env_step, rewards, dones, infos, phase) -> None:
-        if int(env_step) < self.env_step:
-            raise ProtocolError(f"recorder.step: env_step went back from {self.env_step} to {env_step}; it is the "
-                                f"cumulative count of real env steps (all sub-envs)")
-        self.calls += 1
-        self.env_step = int(env_step)
-        self._recorder.step(env_step, rewards, dones, infos, phase)
-
-    def __getattr__(self, name):
-        return getattr(self._recorder, name)
-
-
 class ExternalAgent:
     """A user's agent behind the protocol checks; the runner sees only this.
 
-    After ``learn`` it is an error if the agent never called ``recorder.step``, if no training episode finished
-    (no sub-env's done flag was ever true: the agent reports no episodes, so no metric could be computed), or if
-    it stopped short of the step budget. ``act`` must return ``(action, state)``, ``updates`` a dict with an int
-    ``policy_updates``.
+    The agent learns in ``meter`` (:class:`~otta_lib.agents.meter.MeteredVecEnv`, its task's ``venv``) and reports
+    to a :class:`~otta_lib.agents.meter.CheckedRecorder`: every action is checked against the action space, every
+    report against what the env returned, and the episode table is made from the env's own record. After ``learn``
+    it is an error if any check failed (even one the agent caught), if the agent never called ``recorder.step``,
+    left steps unreported, finished no training episode (no metric could be computed), or stopped short of the
+    step budget by otta's own count. ``act`` must return ``(action, state)``, ``updates`` a dict with an int
+    ``policy_updates``. Every call into the agent's code runs under the run's ``deadline``
+    (:class:`~otta_lib.agents.deadline.RunDeadline`).
     """
 
-    def __init__(self, agent, venv, reference: str, name: str):
-        self.agent, self.venv, self.reference, self.name = agent, venv, reference, name
+    def __init__(self, agent, meter, reference: str, name: str, deadline=None):
+        from otta_lib.agents.deadline import RunDeadline
+
+        self.agent, self.venv, self.reference, self.name = agent, meter, reference, name
+        self.deadline = deadline if deadline is not None else RunDeadline(None, self.who)
         self._closed = False
 
+    @property
+    def who(self) -> str:
+        return f"agent {self.name!r} ({self.reference})"
+
     def learn(self, total_steps: int, recorder) -> None:
-        counting = _CountingRecorder(recorder)
-        self.agent.learn(total_steps, counting)
-        who = f"agent {self.name!r} ({self.reference})"
-        if counting.calls == 0:
+        from otta_lib.agents.meter import CheckedRecorder
+
+        checked = CheckedRecorder(recorder, self.venv, self.who)
+        with self.deadline.inside("learn()"):
+            self.agent.learn(total_steps, checked)
+        who, real = self.who, self.venv.env_step
+        violation = self.venv.violation or checked.violation
+        if violation is not None:  # raised to the agent, which caught it and went on: the run still fails
+            raise ProtocolError(str(violation)) from violation
+        if checked.calls == 0:
             raise ProtocolError(f"{who} reported no episodes: learn() returned without calling recorder.step(env_step, "
                                 f"rewards, dones, infos, phase) after its env steps (see {PROTOCOL_PAGE})")
+        if self.venv.unreported:
+            raise ProtocolError(f"{who} left its last {self.venv.unreported} venv.step calls unreported (env steps "
+                                f"{real - self.venv.unreported * self.venv.num_envs} to {real}): call recorder.step "
+                                f"after every venv.step")
         if not any(not row["eval"] for row in recorder.rows):
-            raise ProtocolError(f"{who} reported no episodes: recorder.step was called {counting.calls} times up to env "
-                                f"step {counting.env_step}, but no done flag was ever true, so no training episode "
-                                f"finished (pass the vector env's dones and infos as step() returned them)")
-        if counting.env_step < total_steps:
-            raise ProtocolError(f"{who} stopped at env step {counting.env_step} of its budget of {total_steps}: learn() "
-                                f"must act until total_steps real env steps (all sub-envs together)")
+            raise ProtocolError(f"{who} reported no episodes: recorder.step was called {checked.calls} times up to env "
+                                f"step {real}, but no done flag was ever true, so no training episode finished")
+        if real < total_steps:
+            raise ProtocolError(f"{who} stopped at env step {real} of its budget of {total_steps}: learn() must act "
+                                f"until total_steps real env steps (all sub-envs together)")
 
     def act(self, observation, state, deterministic: bool):
-        out = self.agent.act(observation, state, deterministic)
+        with self.deadline.inside("act()"):
+            out = self.agent.act(observation, state, deterministic)
         if not isinstance(out, (tuple, list)) or len(out) != 2:
             raise ProtocolError(f"agent {self.name!r}: act() must return (action, state) -- state None for an agent "
                                 f"without memory -- got {type(out).__name__}")
         return out
 
     def updates(self) -> dict[str, int]:
-        counters = self.agent.updates()
+        with self.deadline.inside("updates()"):
+            counters = self.agent.updates()
         if not isinstance(counters, dict) or "policy_updates" not in counters:
             raise ProtocolError(f"agent {self.name!r}: updates() must return a dict with 'policy_updates' (its gradient "
                                 f"steps so far; 0 for an agent that does not learn), got {counters!r}")
@@ -223,7 +239,8 @@ class ExternalAgent:
         return base.acting(self.agent, mode)
 
     def finish(self, table):
-        table = base.finish(self.agent, table)
+        with self.deadline.inside("finish()"):
+            table = base.finish(self.agent, table)
         # what the manifest keeps of the agent (the spec holds its factory and name): the code it ran
         table.attrs["external_agent"] = {"name": self.name, "factory": self.reference, **_source_of(self.reference)}
         return table
@@ -233,7 +250,8 @@ class ExternalAgent:
             return
         self._closed = True
         try:
-            base.close(self.agent)
+            with self.deadline.inside("close()", cleanup=True):
+                base.close(self.agent)
         finally:
             self.venv.close()
 
@@ -274,14 +292,32 @@ def task_of(spec, venv) -> AgentTask:
 
 
 def build(spec, config: ExternalConfig) -> ExternalAgent:
-    venv = envs.make_train_venv(spec)
+    """The user's agent for ``spec``, built by its factory from an :class:`AgentTask` whose ``venv`` is the run's
+    training env behind a :class:`~otta_lib.agents.meter.MeteredVecEnv`. The run's wall-clock limit
+    (:func:`~otta_lib.agents.deadline.limit_from_env`) starts now and covers the factory too. An error the factory
+    raises is a :class:`ProtocolError` naming the factory and the error (its traceback stays chained)."""
+    from otta_lib.agents.deadline import RunDeadline, RunTimeoutError, limit_from_env
+    from otta_lib.agents.meter import MeteredVecEnv
+
+    who = f"agent {config.name!r} ({config.factory})"
+    deadline = RunDeadline(limit_from_env(), who)
+    factory = load_factory(config.factory)
+    meter = MeteredVecEnv(envs.make_train_venv(spec), deadline)
     try:
-        agent = load_factory(config.factory)(task_of(spec, venv))
+        try:
+            with deadline.inside(f"{parse_reference(config.factory)[1]}()"):
+                agent = factory(task_of(spec, meter))
+        except (ProtocolError, RunTimeoutError):
+            raise
+        except Exception as err:  # noqa: BLE001 -- the user's code: name it in one line, keep its traceback
+            text = f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
+            raise ProtocolError(f"agent factory {config.factory!r} raised {text} while building the agent for "
+                                f"{spec.run_id}") from err
         check_agent(agent, config.factory)
     except BaseException:
-        venv.close()
+        meter.close()
         raise
-    return ExternalAgent(agent, venv, config.factory, config.name)
+    return ExternalAgent(agent, meter, config.factory, config.name, deadline)
 
 
 def make_eval_env(spec, config: ExternalConfig):

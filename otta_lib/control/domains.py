@@ -85,6 +85,11 @@ class Domain:
     time_limit: float  # seconds, the suite's _DEFAULT_TIME_LIMIT
     control_timestep: float | None  # None: one physics step per action, as the suite does for cartpole
 
+    def __reduce__(self):
+        # A domain is one of the registry's (its tasks hold the suite's constructors, which cannot be pickled):
+        # a pickle or a deep copy names it and gets the same one back.
+        return get_domain, (self.name,)
+
     def task(self, name: str) -> SuiteTask:
         if name not in self.tasks:
             raise ValueError(f"unknown {self.name} task {name!r}; allowed: {sorted(self.tasks)}")

@@ -76,6 +76,7 @@ class PhasePhysics:
     def __init__(self, novelty: PhysicsNovelty, domain: Domain, task: str, time_limit: float, random):
         self.novelty = novelty
         self.domain = domain
+        self.task_name = task
         self.suite_task = domain.task(task)
         self.time_limit = time_limit
         self.random = random
@@ -94,6 +95,15 @@ class PhasePhysics:
         for env in self._envs.values():
             env.close()
         self._envs.clear()
+
+    # Pickling (and deep copies): the suite task is named, not pickled (it holds the suite's constructors); the
+    # built Environments travel whole, physics state, step count and the shared RandomState included.
+    def __getstate__(self):
+        return {k: v for k, v in self.__dict__.items() if k != "suite_task"}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self.suite_task = self.domain.task(self.task_name)
 
 
 class NovControlEnv(gym.Env):

@@ -10,6 +10,9 @@ Importing this package loads no framework.
 
 from __future__ import annotations
 
+import contextlib
+import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -66,9 +69,39 @@ def _preflight(spec) -> None:
     base.close(family.build(spec, spec.agent_config()))
 
 
+def _check_run_timeout(run_timeout) -> float | None:
+    """Seconds (or None) of ``run_timeout``: a positive number, None, "default", or a duration such as "6h"."""
+    from otta_lib.agents.deadline import DEFAULT, parse_duration
+
+    if run_timeout is None:
+        return None
+    if isinstance(run_timeout, str):
+        return parse_duration(DEFAULT if run_timeout == "default" else run_timeout)
+    if isinstance(run_timeout, bool) or not isinstance(run_timeout, (int, float)) or not 0 < run_timeout < math.inf:
+        raise ValueError(f"run_timeout must be a positive number of seconds or None, got {run_timeout!r}")
+    return float(run_timeout)
+
+
+@contextlib.contextmanager
+def _run_timeout(seconds: float | None):
+    """The run limit for the processes this sweep trains in: they read it from the environment (a pool worker
+    inherits it; it is not part of a run's spec, so changing it keeps finished runs). Restored afterwards."""
+    from otta_lib.agents.deadline import ENV_VAR
+
+    before = os.environ.get(ENV_VAR)
+    os.environ[ENV_VAR] = "none" if seconds is None else repr(seconds)
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(ENV_VAR, None)
+        else:
+            os.environ[ENV_VAR] = before
+
+
 def evaluate(agent: str, suite: str = "small", *, name: str | None = None, out=None, executor: str = "serial",
              workers: int = 1, reps: int = 2000, progress: bool = True, address: str | None = None,
-             card: bool = True) -> Evaluation:
+             card: bool = True, run_timeout: float | None | str = "default") -> Evaluation:
     """Run ``agent`` (``"path/to/file.py:factory"`` or ``"module:factory"``) through the OTTA suite ``suite``
     and build its report card.
 
@@ -79,6 +112,10 @@ def evaluate(agent: str, suite: str = "small", *, name: str | None = None, out=N
     before anything runs; runs that fail (e.g. an agent that reports no episodes) are a ``RuntimeError`` naming
     the first one's error, with every traceback in its manifest. The card (``reps`` bootstrap resamples) is
     ``OUT/report_card.ipynb`` with its figures and tables in ``OUT/figures/``.
+
+    ``run_timeout`` is each run's wall-clock limit in seconds (None: none; by default
+    :data:`otta_lib.agents.deadline.DEFAULT`): a run still going then is ended and stored as failed with the reason
+    (:mod:`otta_lib.agents.deadline`). It covers the factory's call before the sweep too.
     """
     from otta_lib.agents.external import check_name, default_name, load_factory
     from otta_lib.evaluation.suite import _check_suite
@@ -87,13 +124,15 @@ def evaluate(agent: str, suite: str = "small", *, name: str | None = None, out=N
 
     _check_suite(suite)
     check_reps(reps)
+    limit = _check_run_timeout(run_timeout)
     load_factory(agent)
     name = check_name(name if name is not None else default_name(agent))
     out = Path(out) if out is not None else default_out(name, suite)
     _check_folder_owner(out, agent, name)
     specs = suite_specs(suite, agent, name)
-    _preflight(specs[0])
-    report = run_sweep(specs, out, executor=executor, workers=workers, progress=progress, address=address)
+    with _run_timeout(limit):
+        _preflight(specs[0])
+        report = run_sweep(specs, out, executor=executor, workers=workers, progress=progress, address=address)
     if report.failed:
         run_id, last = next(iter(report.failed.items()))
         raise RuntimeError(f"{len(report.failed)} of {len(specs)} runs of {name!r} failed, e.g. {run_id}: {last} "

@@ -5,9 +5,17 @@ are the same. Workers only compute (:func:`runner.execute`); the sweep's own pro
 manifest, so on a Ray cluster the results land in the driver's folder, not on a worker node's disk.
 
 Resuming: a spec is skipped only when storage's reader accepts its run (:func:`storage.run_problem`); anything
-else (missing, failed, truncated, another spec's, a garbage manifest) is run again, and the report says why.
-Before a run starts the sweep claims it (:class:`storage.RunClaim`), so two sweeps into one folder share the
-work instead of doing it twice; stale temporary files of killed processes are removed first.
+else (missing, failed, truncated, a garbage manifest) is run again, and the report says why. A finished, valid run
+of another spec or agent configuration under the same run id is replaced only with ``replace=True``
+(``otta run --replace``), and then kept in the folder's ``replaced/``. Before a run starts the sweep claims it
+(:class:`storage.RunClaim`), so two sweeps into one folder share the work instead of doing it twice; stale
+temporary files of killed processes are removed first.
+
+Refused before anything is written or computed, in one line: specs of another experiment or scale than the
+folder's (:func:`storage.check_scope`), replacing finished runs without ``replace``, and a folder that cannot be
+written (:func:`storage.prepare_folder`). A run that cannot be stored afterwards (a full disk, a table that breaks
+the schema) does not end the sweep: a refused table is stored as a failed run with its reason, a write error is in
+the report's ``unstored``, and the other runs go on.
 """
 
 from __future__ import annotations
@@ -29,24 +37,30 @@ EXECUTORS = ("serial", "process", "ray")
 @dataclass
 class SweepReport:
     """What a sweep did: run ids ``finished`` and ``skipped``, ``failed`` (run id -> last traceback line),
-    ``repaired`` (run id -> why its stored run was not valid), ``claimed`` (run ids another live sweep holds) and
-    the ``cleaned`` stale files."""
+    ``repaired`` (run id -> why its stored run was not valid), ``replaced`` (run id -> the ``replaced/`` folder its
+    old run was moved to), ``unstored`` (run id -> the write error that kept its result from the folder),
+    ``claimed`` (run ids another live sweep holds) and the ``cleaned`` stale files."""
 
     finished: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     failed: dict[str, str] = field(default_factory=dict)
     repaired: dict[str, str] = field(default_factory=dict)
+    replaced: dict[str, Path] = field(default_factory=dict)
+    unstored: dict[str, str] = field(default_factory=dict)
     claimed: list[str] = field(default_factory=list)
     cleaned: list[str] = field(default_factory=list)
 
     def __str__(self):
         lines = [f"{len(self.finished)} run, {len(self.skipped)} already finished, {len(self.failed)} failed"
+                 + (f", {len(self.unstored)} not stored" if self.unstored else "")
                  + (f", {len(self.claimed)} left to another sweep running them" if self.claimed else "")]
         lines += [f"  re-ran {run_id}: {why}" for run_id, why in self.repaired.items()]
+        lines += [f"  replaced {run_id}: the old run is in {where}" for run_id, where in self.replaced.items()]
         lines += [f"  removed stale {name}" for name in self.cleaned]
         lines += [f"  FAILED {run_id}: {last}" for run_id, last in self.failed.items()]
         if self.failed:
             lines.append("  (full tracebacks in their manifests)")
+        lines += [f"  NOT STORED {run_id}: {why}" for run_id, why in self.unstored.items()]
         return "\n".join(lines)
 
 
@@ -61,11 +75,14 @@ def unique_specs(specs) -> list:
 
 
 def run_sweep(specs, out_dir, executor: str = "serial", workers: int = 1, progress: bool = True,
-              address: str | None = None) -> SweepReport:
+              address: str | None = None, replace: bool = False) -> SweepReport:
     """Run the ``specs`` that have no valid finished run in ``out_dir``; ``address`` connects Ray to a cluster.
 
     At most ``workers`` runs are in flight (with Ray and no ``workers`` beyond 1: as many as the cluster has
-    CPUs). Never raises for a failed run: failures are in the report and in their manifests.
+    CPUs). A ``ValueError`` (one line, nothing written) for specs that do not belong in the folder, for finished
+    runs of other specs the sweep would replace without ``replace``, and for a folder that cannot be written.
+    Never raises for a failed run or one that could not be stored: those are in the report (and failures in
+    their manifests).
     """
     if executor not in EXECUTORS:
         raise ValueError(f"unknown executor {executor!r}; allowed: {list(EXECUTORS)}")
@@ -75,17 +92,10 @@ def run_sweep(specs, out_dir, executor: str = "serial", workers: int = 1, progre
         raise ValueError(f"address={address!r} is for the ray executor, not {executor!r}")
     specs = unique_specs(specs)
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    report = SweepReport(cleaned=[p.name for p in storage.remove_stale_temporaries(out_dir)])
-    todo = []
-    for spec in specs:
-        problem = storage.run_problem(out_dir, spec)
-        if problem is None:
-            report.skipped.append(spec.run_id)
-            continue
-        if problem != "missing":
-            report.repaired[spec.run_id] = problem
-        todo.append(spec)
+    storage.check_scope(out_dir, specs)  # before anything is written: nothing of another study goes in
+    report, todo = _plan(specs, out_dir, replace)
+    storage.prepare_folder(out_dir)  # before any run is computed: a result that cannot be stored is lost
+    report.cleaned = [p.name for p in storage.remove_stale_temporaries(out_dir)]
     from tqdm.auto import tqdm
 
     bar = tqdm(total=len(todo), desc=f"sweep ({executor})", unit="run", disable=not progress)
@@ -110,14 +120,9 @@ def run_sweep(specs, out_dir, executor: str = "serial", workers: int = 1, progre
             key, (table, manifest) = pool.next_done(pending)
             spec, claim = pending.pop(key)
             try:
-                storage.write_result(out_dir, spec.run_id, table, manifest)
+                _store(out_dir, spec, table, manifest, replace, report)
             finally:
                 claim.release()
-            if manifest["status"] == "finished":
-                storage.remove_checkpoints(out_dir, spec.run_id)
-                report.finished.append(spec.run_id)
-            else:
-                report.failed[spec.run_id] = _last_line(manifest.get("traceback", ""))
             bar.update(1)
     finally:
         for _, claim in pending.values():
@@ -125,6 +130,55 @@ def run_sweep(specs, out_dir, executor: str = "serial", workers: int = 1, progre
         pool.close()
         bar.close()
     return report
+
+
+def _plan(specs, out_dir: Path, replace: bool) -> tuple[SweepReport, list]:
+    """The report so far (``skipped``, ``repaired``) and the specs to run; a one-line ``ValueError`` if running them
+    would replace finished runs of other specs without ``replace``, so that nothing is computed to be refused."""
+    report, todo, replacing = SweepReport(), [], {}
+    for spec in specs:
+        problem = storage.run_problem(out_dir, spec)
+        if problem is None:
+            report.skipped.append(spec.run_id)
+            continue
+        if problem != "missing":
+            report.repaired[spec.run_id] = problem
+            why = storage.replaces(out_dir, spec)
+            if why is not None:
+                replacing[spec.run_id] = why
+        todo.append(spec)
+    if replacing and not replace:
+        run_id, why = next(iter(replacing.items()))
+        raise ValueError(f"{out_dir}: {len(replacing)} finished run(s) of other specs would be replaced, e.g. "
+                         f"{run_id}: {why}; rerun with --replace (replace=True) to keep them in "
+                         f"{out_dir / storage.REPLACED}/ and run these specs, or sweep into another folder")
+    return report, todo
+
+
+def _store(out_dir: Path, spec, table, manifest: dict, replace: bool, report: SweepReport) -> None:
+    """Write one result and file it in ``report``; neither a refused table nor a write error ends the sweep.
+
+    A table that breaks the schema is stored as a failed run whose traceback says why (the agent's fault, not the
+    disk's). A write error (a full disk, a folder made read-only, a run of another spec another sweep just
+    stored) leaves the folder as it was and goes to ``report.unstored``, one line.
+    """
+    try:
+        try:
+            moved = storage.write_result(out_dir, spec.run_id, table, manifest, replace=replace)
+        except storage.InvalidTableError as err:
+            manifest = {**manifest, "status": "failed", "traceback": f"the episode table was refused: {err}"}
+            manifest.pop("episodes", None)
+            moved = storage.write_result(out_dir, spec.run_id, None, manifest, replace=replace)
+    except (OSError, ValueError) as err:
+        report.unstored[spec.run_id] = " ".join(str(err).split()) or type(err).__name__
+        return
+    if moved is not None:
+        report.replaced[spec.run_id] = moved
+    if manifest["status"] == "finished":
+        storage.remove_checkpoints(out_dir, spec.run_id)
+        report.finished.append(spec.run_id)
+    else:
+        report.failed[spec.run_id] = _last_line(manifest.get("traceback", ""))
 
 
 def _last_line(text: str) -> str:
@@ -157,16 +211,21 @@ class _SerialPool:
         pass
 
 
-def _die_with_parent(parent: int) -> None:
-    """Worker initialiser: exit as soon as the sweep's process is gone (even after ``kill -9``), instead of
-    training on as an orphan holding its memory; ``multiprocessing`` gives no such guarantee itself."""
+# Worker initialiser: exit as soon as the sweep's process is gone (even after ``kill -9``), instead of training on
+# as an orphan holding its memory; ``multiprocessing`` gives no such guarantee itself. It is source for the builtin
+# ``exec`` (``initargs``: it and its globals), not a function of this module: a spawned worker unpickles its
+# initialiser first, and a function here would import this module -- torch and pandas, up to 30 s on a loaded
+# machine -- before the watch starts, so a sweep killed meanwhile would leave its workers running that long.
+_DIE_WITH_PARENT = """
+import os, threading, time
 
-    def watch():
-        while os.getppid() == parent:
-            time.sleep(0.5)
-        os._exit(1)
+def watch():
+    while os.getppid() == parent:
+        time.sleep(0.5)
+    os._exit(1)
 
-    threading.Thread(target=watch, daemon=True, name="die-with-parent").start()
+threading.Thread(target=watch, daemon=True, name="die-with-parent").start()
+"""
 
 
 class _ProcessPool:
@@ -175,7 +234,7 @@ class _ProcessPool:
     def __init__(self, workers, address, progress, out_dir):
         self.capacity, self.out_dir = workers, out_dir
         self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                        initializer=_die_with_parent, initargs=(os.getpid(),))
+                                        initializer=exec, initargs=(_DIE_WITH_PARENT, {"parent": os.getpid()}))
 
     def submit(self, spec):
         return self.pool.submit(execute, spec, False, self.out_dir)
