@@ -26,6 +26,13 @@ still returns the point estimate but gives ``nan`` bounds below that count (for 
 side has fewer); :func:`format_ci` prints such a cell as ``"0.91 (n=2, no CI)"``, and
 :func:`otta_lib.verdicts.verdict` reads it as "not testable at this scale".
 
+Small n: the percentile bootstrap over 3 runs has 10 distinct resamples, and over runs that all scored the same
+it is a zero-width interval. :func:`wilson_interval` (one rate), :func:`newcombe_difference` (two rates),
+:func:`poi_score_interval` and :func:`poi_permutation_test` (P(A > B)) and :func:`paired_improvement` (seed-matched
+runs) are score intervals and exact tests that hold there; :func:`excludes_null` is the decision rule that never
+decides on a zero-width interval. :mod:`otta_lib.coverage` measures each interval's real coverage at n = 3 to 30
+and declares the n from which it is trustworthy (the bootstrap of the IQM: 10 runs).
+
 Conditioning on convergence: the thesis reports Tr-AUC over "runs that converged on the first task" and
 adaptive efficiency over runs that converged on both tasks. :func:`probability_of_improvement_over` applies
 that filter by default (:data:`THESIS_CONDITIONING`) and says which in its ``conditioned_on`` column; without it
@@ -63,6 +70,12 @@ __all__ = [
     "shortcut_discovery_rate",
     "adaptive_frequency",
     "format_ci",
+    "wilson_interval",
+    "newcombe_difference",
+    "poi_score_interval",
+    "poi_permutation_test",
+    "paired_improvement",
+    "excludes_null",
 ]
 
 #: The fewest runs an interval is computed over (below it: ``nan`` bounds, "no CI").
@@ -822,3 +835,324 @@ def format_ci(estimate, ci_low=None, ci_high=None, n=None, *, digits: int = 3, m
     if min(counts) < min_runs or any(math.isnan(b) for b in bounds):
         return f"{num(est)} ({n_text}, no CI)"
     return f"{num(est)} [{num(bounds[0])}, {num(bounds[1])}] ({n_text})"
+
+
+# --------------------------------------------------------------------------------------------------------------
+# intervals that hold at small n (issue 34, section 2)
+#
+# A percentile bootstrap over 3 runs has 10 distinct resamples; over runs that all scored the same it is the
+# zero-width interval of that score. The intervals below are score intervals (Wilson's, Newcombe's) and exact
+# permutation tests, whose coverage at the project's n otta_lib.coverage measures and tests/test_coverage.py pins.
+# Each takes plain counts or plain 1-D arrays of one task's per-run scores and returns a plain dict, as rate and
+# probability_of_improvement do; verdicts.Claim.check reads those rows.
+
+
+def _z(confidence) -> float:
+    from scipy.stats import norm
+
+    if isinstance(confidence, bool) or not isinstance(confidence, (int, float)) or not (0 < confidence < 1):
+        raise ValueError(f"confidence must be a number in (0, 1), got {confidence!r}")
+    return float(norm.ppf(0.5 + confidence / 2))
+
+
+def _count_array(name: str, value) -> np.ndarray:
+    """``value`` as an int64 array of whole numbers (a count or an array of them), or a ValueError naming it."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a whole number or an array of them, got {value!r}") from None
+    if arr.size == 0:
+        raise ValueError(f"{name} is empty: give at least one count")
+    if isinstance(value, (bool, np.bool_)) or not np.isfinite(arr).all() or (arr != np.round(arr)).any():
+        raise ValueError(f"{name} must be whole numbers, got {value!r}")
+    return arr.astype(np.int64)
+
+
+def _binomial_counts(k_name: str, k, n_name: str, n) -> tuple[np.ndarray, np.ndarray]:
+    ka, na = _count_array(k_name, k), _count_array(n_name, n)
+    if (na < 1).any():
+        raise ValueError(f"{n_name} (runs) must be at least 1, got {n!r}")
+    try:
+        ka, na = np.broadcast_arrays(ka, na)
+    except ValueError:
+        raise ValueError(f"{k_name} and {n_name} have shapes {ka.shape} and {na.shape} that do not match") from None
+    if ((ka < 0) | (ka > na)).any():
+        raise ValueError(f"{k_name} must be success counts between 0 and {n_name} = {n!r}, got {k!r}")
+    return ka, na
+
+
+def _plain(value, scalar: bool):
+    """A Python float from a 0-d result when the inputs were scalars (as :func:`rate` returns), else the array."""
+    return float(value) if scalar else value
+
+
+def _wilson(k: np.ndarray, n: np.ndarray, z: float) -> tuple[np.ndarray, np.ndarray]:
+    # the arithmetic of rate(), operation for operation, so the two agree to the last bit
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    low = np.where(k == 0, 0.0, np.maximum(0.0, centre - half))
+    high = np.where(k == n, 1.0, np.minimum(1.0, centre + half))
+    return low, high
+
+
+def wilson_interval(successes, n, confidence: float = 0.95):
+    """Wilson's score interval for a binomial proportion, ``(low, high)``: the bounds :func:`rate` gives, for
+    counts (``successes`` of ``n`` runs) rather than outcomes, and vectorised (arrays of counts give arrays of
+    bounds; scalars give Python floats).
+
+    Wilson (1927), "Probable inference, the law of succession, and statistical inference", JASA 22:209-212;
+    recommended at small n over the Wald and exact intervals by Brown, Cai & DasGupta (2001), Statistical
+    Science 16:101-133. Exactly 0 with no success and 1 with no failure; never zero width. ``successes`` must
+    be whole numbers in ``[0, n]``, ``n >= 1``, ``confidence`` in (0, 1).
+    """
+    z = _z(confidence)
+    k, n_arr = _binomial_counts("successes", successes, "n", n)
+    low, high = _wilson(k, n_arr, z)
+    scalar = low.ndim == 0
+    return _plain(low, scalar), _plain(high, scalar)
+
+
+def newcombe_difference(k1, n1, k2, n2, confidence: float = 0.95) -> dict:
+    """Newcombe's hybrid score interval for the difference of two independent proportions ``p1 - p2``
+    (``k1`` of ``n1`` runs against ``k2`` of ``n2``).
+
+    Method 10 of Newcombe (1998), "Interval estimation for the difference between independent proportions:
+    comparison of eleven methods", Statistics in Medicine 17:873-890: with ``[l_i, u_i]`` the Wilson interval of
+    ``p_i``, the bounds are ``d - sqrt((p1 - l1)^2 + (u2 - p2)^2)`` and ``d + sqrt((u1 - p1)^2 + (p2 - l2)^2)``,
+    ``d = p1 - p2``. It matches that paper's Table II (tests/test_stats_intervals.py) and, unlike the bootstrap of
+    two samples that all scored 0, is not degenerate: 0 of 29 against 0 of 10 is about ``[-0.28, 0.12]``.
+
+    Returns ``{"estimate", "ci_low", "ci_high", "n_x", "n_y", "successes_x", "successes_y"}`` (``n_x, n_y``:
+    the runs on each side, as :func:`probability_of_improvement` names them, so a ledger prints ``n=29 vs 10``).
+    Arrays of counts give arrays (one interval each; used by :mod:`otta_lib.coverage`), scalars plain numbers.
+    Counts must be whole numbers with ``0 <= k <= n`` and ``n >= 1``; ``confidence`` in (0, 1).
+    """
+    z = _z(confidence)
+    k1a, n1a = _binomial_counts("k1", k1, "n1", n1)
+    k2a, n2a = _binomial_counts("k2", k2, "n2", n2)
+    try:
+        k1a, n1a, k2a, n2a = np.broadcast_arrays(k1a, n1a, k2a, n2a)
+    except ValueError:
+        raise ValueError(f"the counts of the two sides have shapes {k1a.shape} and {k2a.shape}, "
+                         "which do not match") from None
+    l1, u1 = _wilson(k1a, n1a, z)
+    l2, u2 = _wilson(k2a, n2a, z)
+    p1, p2 = k1a / n1a, k2a / n2a
+    d = p1 - p2
+    low = np.clip(d - np.sqrt((p1 - l1) ** 2 + (u2 - p2) ** 2), -1.0, 1.0)
+    high = np.clip(d + np.sqrt((u1 - p1) ** 2 + (p2 - l2) ** 2), -1.0, 1.0)
+    scalar = d.ndim == 0
+
+    def count(v):
+        return int(v) if scalar else v
+
+    return dict(estimate=_plain(d, scalar), ci_low=_plain(low, scalar), ci_high=_plain(high, scalar),
+                n_x=count(n1a), n_y=count(n2a), successes_x=count(k1a), successes_y=count(k2a))
+
+
+def _one_task(name: str, scores) -> np.ndarray:
+    """One task's per-run scores as a 1-D float array (``(runs,)`` or ``(runs, 1)``), or a ValueError naming it."""
+    try:
+        arr = np.asarray(scores, dtype=float)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"scores of {name!r} are not numeric: {err}") from None
+    if arr.ndim == 2 and arr.shape[1] == 1:
+        arr = arr[:, 0]
+    if arr.ndim != 1:
+        raise ValueError(f"{name} must be one task's per-run scores, one task at a time: a (runs,) or (runs, 1) "
+                         f"array, got shape {arr.shape}")
+    if arr.size == 0:
+        raise ValueError(f"{name} is empty: give at least one run's score")
+    if np.isnan(arr).any():
+        raise ValueError(f"{name} contains NaN in {int(np.isnan(arr).sum())} of {arr.size} runs; drop them first")
+    if np.isinf(arr).any():
+        raise ValueError(f"{name} contains infinite values")
+    return arr
+
+
+def _poi_score_variance(theta: np.ndarray, m: int, n: int) -> np.ndarray:
+    """Newcombe's (2006) method-5 variance of the Mann-Whitney estimate at ``theta``: Hanley & McNeil's (1982)
+    formula, its ``Q1, Q2`` from the exponential model, with both sample sizes there replaced by ``(m+n)/2``."""
+    big_n = (m + n) / 2 - 1
+    return theta * (1 - theta) * (1 + big_n * ((1 - theta) / (2 - theta) + theta / (1 + theta))) / (m * n)
+
+
+#: Bisection steps for the score bounds: 2**-64 of [0, 1] is below a double's resolution there.
+_BISECTIONS = 64
+
+
+def _poi_score_bounds(theta, m: int, n: int, z: float) -> tuple[np.ndarray, np.ndarray]:
+    """The bounds of Newcombe's (2006) method-5 interval for each estimate in ``theta`` (``m`` vs ``n`` runs): the
+    roots of ``|theta_hat - t| = z sqrt(V(t))`` either side of ``theta_hat``, by bisection on all at once.
+
+    The invariant is the sign at each end of the bracket (the distance above the error bar on the near side,
+    below it on the far side), so at ``theta_hat = 0`` the lower bound stays exactly 0 and at 1 the upper 1.
+    """
+    theta = np.asarray(theta, dtype=float)
+    low_in, low_out = theta.copy(), np.zeros_like(theta)   # below theta_hat: inside the interval / outside it
+    high_in, high_out = theta.copy(), np.ones_like(theta)
+    for _ in range(_BISECTIONS):
+        mid = (low_in + low_out) / 2
+        outside = theta - mid > z * np.sqrt(_poi_score_variance(mid, m, n))
+        low_out, low_in = np.where(outside, mid, low_out), np.where(outside, low_in, mid)
+        mid = (high_in + high_out) / 2
+        outside = mid - theta > z * np.sqrt(_poi_score_variance(mid, m, n))
+        high_out, high_in = np.where(outside, mid, high_out), np.where(outside, high_in, mid)
+    return low_in, high_in
+
+
+def poi_score_interval(x, y, *, confidence: float = 0.95) -> dict:
+    """P(X > Y) for one task (the Mann-Whitney estimate ``U / (n_x n_y)``, ties counting 1/2: the estimate of
+    :func:`probability_of_improvement`) with Newcombe's score interval, which holds at the project's n where the
+    percentile bootstrap does not.
+
+    The interval is method 5 of Newcombe (2006), "Confidence intervals for an effect size measure based on the
+    Mann-Whitney statistic. Part 2: asymptotic methods and evaluation", Statistics in Medicine 25:559-573: the
+    values ``t`` with ``|theta_hat - t| <= z sqrt(V(t))``, ``V`` the Hanley-McNeil variance evaluated at ``t``
+    itself (as Wilson's interval evaluates ``p(1-p)`` at ``p``) with ``N = (n_x + n_y)/2`` in place of both
+    sizes. Why this one:
+
+    - the percentile bootstrap of 3 vs 3 runs has few distinct resamples, and at complete separation (every run
+      of X above every run of Y, common at this n) it is the zero-width ``[1, 1]``;
+    - Brunner-Munzel's interval estimates the variance from the placements, which is 0 at complete separation:
+      zero width again, exactly where it matters;
+    - an exact permutation test is exact only for H0 "X and Y have one distribution" (P = 1/2); inverting it
+      into an interval needs a model (a location shift) under which other values of P are tested, and then
+      bounds the shift, not P. :func:`poi_permutation_test` gives that test's exact p-value beside this interval;
+    - the score interval is never zero width (at ``theta_hat = 1`` it is ``[0.501, 1]`` over 3 vs 3, ``[0.64, 1]``
+      over 5 vs 5), stays in [0, 1], and Newcombe found its coverage the closest to nominal of his methods;
+      :mod:`otta_lib.coverage` measures it on this project's n and kinds of data. Being asymptotic it can be
+      bolder than the exact test at the smallest n: 3 vs 3 separated just excludes 1/2, where the exact
+      two-sided p-value is 0.1.
+
+    ``x``, ``y``: one task's per-run scores, ``(runs,)`` or ``(runs, 1)``, higher better (negate efficiencies),
+    no NaN. Returns ``{"estimate", "ci_low", "ci_high", "n_x", "n_y"}`` (plain numbers).
+    """
+    z = _z(confidence)
+    xa, ya = _one_task("x", x), _one_task("y", y)
+    theta = _poi(xa[:, None], ya[:, None])
+    low, high = _poi_score_bounds(np.array(theta), len(xa), len(ya), z)
+    return dict(estimate=theta, ci_low=float(low), ci_high=float(high), n_x=len(xa), n_y=len(ya))
+
+
+_ALTERNATIVES = ("two-sided", "greater", "less")
+
+
+def _check_test_args(alternative, resamples, seed) -> None:
+    if alternative not in _ALTERNATIVES:
+        raise ValueError(f"alternative must be one of {list(_ALTERNATIVES)}, got {alternative!r}")
+    if isinstance(resamples, bool) or not isinstance(resamples, (int, np.integer)) or resamples < 1:
+        raise ValueError(f"resamples must be a positive integer, got {resamples!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not (0 <= seed < 2**32):
+        raise ValueError(f"seed must be an integer in [0, 2**32), got {seed!r}")
+
+
+def _poi_along(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
+    """P(X > Y) along ``axis`` of batched samples (ties 1/2): the statistic scipy's permutation test permutes."""
+    x, y = np.moveaxis(x, axis, -1), np.moveaxis(y, axis, -1)
+    gt = (x[..., :, None] > y[..., None, :]).mean(axis=(-2, -1))
+    eq = (x[..., :, None] == y[..., None, :]).mean(axis=(-2, -1))
+    return gt + 0.5 * eq
+
+
+def poi_permutation_test(x, y, *, alternative: str = "two-sided", resamples: int = 9999, seed: int = 0) -> dict:
+    """A permutation test of "X and Y are one distribution" (so P(X > Y) = 1/2) on the estimate of
+    :func:`probability_of_improvement` for one task; exact at the project's n.
+
+    The runs are pooled and every split into ``n_x`` and ``n_y`` runs is enumerated when there are at most
+    ``resamples`` splits (``C(n_x + n_y, n_x)``: 252 for 5 vs 5, exact at the default; 184,756 for 10 vs 10,
+    exact with ``resamples=200_000``), which is the exact Wilcoxon-Mann-Whitney test, valid with ties (the
+    statistic counts them 1/2); otherwise ``resamples`` random splits from ``seed``, whose p-value
+    ``(count + 1) / (resamples + 1)`` is never below ``1 / (resamples + 1)`` (numpy's global generator is left
+    alone). ``alternative``: ``"greater"`` (X better),
+    ``"less"`` or ``"two-sided"`` (twice the smaller tail, at most 1). scipy.stats.permutation_test does the
+    counting. Note what it tests: identical distributions, not P = 1/2 alone; two agents with equal P(X > Y) but
+    different spreads can be rejected. For the size of the effect use :func:`poi_score_interval`.
+
+    Returns ``{"estimate", "p_value", "n_x", "n_y", "exact"}``.
+    """
+    from scipy.stats import permutation_test
+
+    _check_test_args(alternative, resamples, seed)
+    xa, ya = _one_task("x", x), _one_task("y", y)
+    exact = math.comb(len(xa) + len(ya), len(xa)) <= resamples
+    res = permutation_test((xa, ya), _poi_along, permutation_type="independent", vectorized=True,
+                           n_resamples=np.inf if exact else int(resamples), alternative=alternative,
+                           rng=np.random.default_rng(int(seed)))
+    return dict(estimate=_poi(xa[:, None], ya[:, None]), p_value=float(res.pvalue), n_x=len(xa), n_y=len(ya),
+                exact=bool(exact))
+
+
+def _signed_rank_along(d: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Wilcoxon's T+ along ``axis``: the sum of the (mid)ranks of ``|d|`` over the positive differences."""
+    from scipy.stats import rankdata
+
+    return np.sum(rankdata(np.abs(d), axis=axis) * (d > 0), axis=axis)
+
+
+def paired_improvement(a, b, *, confidence: float = 0.95, alternative: str = "two-sided", resamples: int = 9999,
+                       seed: int = 0) -> dict:
+    """A compares with B seed for seed: the fraction of seeds on which A beats B, with the sign test, Wilcoxon's
+    signed-rank test and a Wilson interval, for a paired design.
+
+    Use it where run ``i`` of A and run ``i`` of B share everything but the agent, and above all where the two
+    are identical by construction on some seeds (a WorldCloner that never freezes is PPO, seed for seed):
+    comparing them as two independent samples counts those identical pairs as evidence of nothing in a
+    needlessly noisy way, and treats the shared seed as independent. A seed on which the two are exactly equal
+    (a tie) says nothing about which is better and is left out of the decision, as the sign test does (Conover,
+    "Practical Nonparametric Statistics", 3rd ed., section 3.4): ``estimate`` is ``wins / (wins + losses)``, the
+    probability that A beats B on a seed where they differ, with Wilson's interval over those ``n_runs`` seeds
+    (:func:`wilson_interval`; ``nan`` when every pair ties). ``sign_p_value`` is the exact binomial test of that
+    probability against 1/2; ``wilcoxon_p_value`` the exact signed-rank test (Wilcoxon 1945) of "the difference
+    is symmetric about 0", by enumerating the sign flips of the untied differences (at most ``resamples`` of
+    them, else that many random flips from ``seed``), with midranks for tied ``|d|``. Both are 1.0 when every
+    pair ties. ``alternative``: ``"greater"`` (A better), ``"less"``, ``"two-sided"``.
+
+    ``a``, ``b``: one task's per-run scores in seed order, the same number of runs, higher better. Returns
+    ``{"estimate", "ci_low", "ci_high", "n_runs", "n_pairs", "wins", "losses", "ties", "sign_p_value",
+    "wilcoxon_p_value"}``.
+    """
+    from scipy.stats import binomtest, permutation_test
+
+    z = _z(confidence)
+    _check_test_args(alternative, resamples, seed)
+    aa, ba = _one_task("a", a), _one_task("b", b)
+    if len(aa) != len(ba):
+        raise ValueError(f"a and b must have the same number of runs (one pair per seed), got {len(aa)} and {len(ba)}")
+    d = aa - ba
+    wins, losses = int((d > 0).sum()), int((d < 0).sum())
+    untied = wins + losses
+    out = dict(estimate=math.nan, ci_low=math.nan, ci_high=math.nan, n_runs=untied, n_pairs=len(d), wins=wins,
+               losses=losses, ties=len(d) - untied, sign_p_value=1.0, wilcoxon_p_value=1.0)
+    if untied == 0:
+        return out
+    low, high = _wilson(np.int64(wins), np.int64(untied), z)
+    nonzero = d[d != 0]
+    exact = 2 ** untied <= resamples
+    signed_rank = permutation_test((nonzero,), _signed_rank_along, permutation_type="samples", vectorized=True,
+                                   n_resamples=np.inf if exact else int(resamples), alternative=alternative,
+                                   rng=np.random.default_rng(int(seed)))
+    out.update(estimate=wins / untied, ci_low=float(low), ci_high=float(high),
+               sign_p_value=float(binomtest(wins, untied, 0.5, alternative=alternative).pvalue),
+               wilcoxon_p_value=float(signed_rank.pvalue))
+    return out
+
+
+def excludes_null(ci_low, ci_high, null):
+    """Whether an interval decides against ``null``: it lies strictly on one side of it **and has width**.
+
+    The decision rule :mod:`otta_lib.coverage` counts (a "decision" in :func:`otta_lib.coverage.runs_needed`)
+    and the one a verdict on a comparison should use: a zero-width interval (``[0.5, 0.5]``, ``[1, 1]``: a
+    bootstrap over runs that all scored the same) is never decisive, whichever side of ``null`` it lies, and
+    neither is a missing one (``nan``) or one that touches ``null``. Vectorised: arrays of bounds give a boolean
+    array, scalars a Python bool. A low bound above its high bound is a ValueError.
+    """
+    low, high = np.asarray(ci_low, dtype=float), np.asarray(ci_high, dtype=float)
+    if isinstance(null, bool) or not isinstance(null, (int, float, np.integer, np.floating)) or not math.isfinite(null):
+        raise ValueError(f"null must be a finite number (the value of no effect), got {null!r}")
+    inverted = low > high  # False where either is nan
+    if np.any(inverted):
+        raise ValueError(f"ci_low is above ci_high ({ci_low!r} > {ci_high!r})")
+    out = (high > low) & ((low > null) | (high < null))
+    return bool(out) if out.ndim == 0 else out
