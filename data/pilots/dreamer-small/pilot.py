@@ -63,6 +63,9 @@ QUEUES = {
              + [("lr3-r32", t, s) for s in (0, 1, 2) for t in ("lava", "doorkey")]
              + [("paper-r8", "lava", 0)]),
 }
+# A second worker on the other core: the first candidate's seeds 1 and 2 from the far end, so the two meet rather
+# than collide (each also skips a run another live worker has claimed).
+QUEUES["main-backward"] = QUEUES["main"][:9][::-1]
 
 
 class Converged(Exception):
@@ -136,6 +139,23 @@ def train_one(candidate: str, task: str, seed: int, made_at: str, progress: bool
     return table, record
 
 
+def claim(name: str) -> bool:
+    """Take run ``name`` for this process (a ``.claim`` file holding its pid), unless a live process holds it."""
+    path = OUT / f"{name}.claim"
+    try:
+        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except FileExistsError:
+        try:
+            os.kill(int(path.read_text() or 0), 0)
+            return False                      # its holder is alive
+        except (ProcessLookupError, ValueError):
+            path.unlink(missing_ok=True)      # a dead holder's: take it over
+            return claim(name)
+    with os.fdopen(fd, "w") as f:
+        f.write(str(os.getpid()))
+    return True
+
+
 def main(queue: str = "main") -> None:
     OUT.mkdir(parents=True, exist_ok=True)
     for stale in OUT.glob("*.tmp*"):
@@ -143,10 +163,13 @@ def main(queue: str = "main") -> None:
     made_at = commit()   # the code this process imported, not whatever the checkout holds when a run ends
     for candidate, task, seed in QUEUES[queue]:
         name = run_id(candidate, task, seed)
-        if (OUT / f"{name}.json").exists():
+        if (OUT / f"{name}.json").exists() or not claim(name):
             continue
         print(f"[{time.strftime('%H:%M:%S')}] {name} ...", flush=True)
-        table, record = train_one(candidate, task, seed, made_at)
+        try:
+            table, record = train_one(candidate, task, seed, made_at)
+        finally:
+            (OUT / f"{name}.claim").unlink(missing_ok=True)
         tmp = OUT / f"{name}.parquet.tmp{os.getpid()}"
         table.to_parquet(tmp)
         os.replace(tmp, OUT / f"{name}.parquet")
