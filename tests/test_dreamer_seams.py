@@ -15,27 +15,11 @@ from otta_lib.agents.dreamer import family as dreamer_family
 from otta_lib.agents.dreamer.bottleneck import Bottleneck
 from otta_lib.agents.dreamer.replay import Draw, MixtureSelector, SequenceReplay
 
+from test_dreamer_replay import RecordingSelector as Recording
 from test_dreamer_toys import Chain, FakeRecorder, one_thread, vec  # noqa: F401
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 CONFIG = DreamerConfig.v3("smoke", prefill=64, train_ratio=8.0)
-
-
-class Recording(UniformSelector):
-    """Uniform, recording what it drew and what it was told."""
-
-    def __init__(self, seq_len):
-        super().__init__(seq_len)
-        self.drawn, self.fed = [], []
-
-    def sample(self, batch_size, valid, rng):
-        out = super().sample(batch_size, valid, rng)
-        self.drawn.append(out.copy())
-        return out
-
-    def update(self, indices, feedback):
-        super().update(indices, feedback)
-        self.fed.append((indices.copy(), {k: np.array(v) for k, v in feedback.items()}))
 
 
 # ------------------------------------------------------------------------------------ samplers and weights
@@ -55,10 +39,10 @@ def test_a_mixture_draws_its_counts_and_every_row_says_which_sampler_drew_it():
     split = SourceSplit()
     agent = DreamerAgent(vec(Chain), CONFIG, 0, selector=MixtureSelector(parts, [6, 2]), behaviour_split=split)
     agent.learn(150, FakeRecorder())
-    assert len(parts[0].drawn) == len(parts[1].drawn) == agent.wm_updates > 0
-    assert all(len(d) == 6 for d in parts[0].drawn) and all(len(d) == 2 for d in parts[1].drawn)
+    assert len(parts[0].sampled) == len(parts[1].sampled) == agent.wm_updates > 0
+    assert all(len(d) == 6 for d in parts[0].sampled) and all(len(d) == 2 for d in parts[1].sampled)
     # each part is told about its own rows only, and the split sees the sampler of each of the B x T starts
-    for (indices, feedback), drawn in zip(parts[1].fed, parts[1].drawn):
+    for (indices, feedback), drawn in zip(parts[1].fed, parts[1].sampled):
         assert np.array_equal(indices, drawn) and feedback["wm_loss"].shape == (2, CONFIG.seq_len)
     expected = torch.from_numpy(np.repeat([0] * 6 + [1] * 2, CONFIG.seq_len))
     assert split.sources and all(torch.equal(s, expected) for s in split.sources)
