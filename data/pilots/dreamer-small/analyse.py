@@ -86,6 +86,7 @@ def summary(runs: pd.DataFrame, ppo: pd.DataFrame) -> pd.DataFrame:
 
 def plot(runs: pd.DataFrame, ppo_steps: pd.Series) -> None:
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter
 
     tasks = list(TASKS)
     fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 3.6))
@@ -102,7 +103,9 @@ def plot(runs: pd.DataFrame, ppo_steps: pd.Series) -> None:
         ax.axvline(ppo_steps[task] / 2, ls=":", color="k", lw=0.8)
         ax.set(title=f"{task}: DreamerV3 candidates vs PPO (grey)", xlabel="env steps",
                ylabel=f"mean return, last {window} episodes", xlim=(0, min(2 * ppo_steps[task], 400_000)))
-        ax.legend(fontsize=6)
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1e3:.0f}k"))
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=6)
     fig.suptitle("dreamer-small pilot: dashed = 95% of PPO's converged return, dotted = half PPO's median steps")
     fig.tight_layout()
     fig.savefig(HERE / "curves.png", dpi=110)
