@@ -50,7 +50,21 @@ class Variant:
     options: dict = field(default_factory=dict)
 
 
-VARIANTS: dict[str, Variant] = {"dreamerv3": Variant("v3"), "dreamerv2": Variant("v2")}
+def curious_replay_seams(spec, config, options) -> dict:
+    """Chapter 5's baseline: DreamerV3 replaying by Curious Replay's priority (its constants as ``cr_*``)."""
+    from otta_lib.agents.dreamer.curious_replay import CuriousReplayConfig, CuriousReplaySelector
+
+    constants = CuriousReplayConfig(c=options["cr_c"], beta=options["cr_beta"], alpha=options["cr_alpha"],
+                                    eps=options["cr_eps"])
+    return {"selector": CuriousReplaySelector(spec.n_envs, config.capacity // spec.n_envs, config.seq_len, constants)}
+
+
+VARIANTS: dict[str, Variant] = {
+    "dreamerv3": Variant("v3"),
+    "dreamerv2": Variant("v2"),
+    "dreamerv3-cr": Variant("v3", curious_replay_seams,
+                            options={"cr_c": 1e4, "cr_beta": 0.7, "cr_alpha": 0.7, "cr_eps": 0.01}),
+}
 
 
 def variant(agent: str) -> Variant:
