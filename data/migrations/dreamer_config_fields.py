@@ -1,7 +1,7 @@
-"""One-time migration of shipped DreamerV2 manifests to the configuration record of 58c38d8 and eb71b1d.
+"""Migration of shipped DreamerV2 manifests to the configuration record of 58c38d8, eb71b1d and the DOPS commit.
 
-58c38d8 added two DreamerConfig fields, ``initial_state`` and ``imagine_continue``, and eb71b1d the family's
-``options`` (a variant's own agent_kwargs); every shipped DreamerV2 run was made before (at 5654948) by code whose
+58c38d8 added two DreamerConfig fields, ``initial_state`` and ``imagine_continue``, eb71b1d the family's
+``options`` (a variant's own agent_kwargs), and DOPS ``critic_loss`` ("nll" is the loss every run had); every shipped DreamerV2 run was made before (at 5654948) by code whose
 behaviour those fields' V2 values ("zeros", "mean", no options) reproduce bit for bit: tests/test_agent_seam.py
 holds a DreamerV2 smoke run made at 8b8748a (Dreamer code as 5654948 but comments and the continuous-action
 actor path) that the current code matches exactly. Without this migration each of those manifests records an
@@ -24,9 +24,9 @@ from pathlib import Path
 from otta_lib.experiments import storage
 from otta_lib.experiments.spec import RunSpec
 
-ADDED = {"initial_state": "zeros", "imagine_continue": "mean"}
-NOTE = ("58c38d8/eb71b1d: agent_config gained dreamer.initial_state='zeros', dreamer.imagine_continue='mean' and "
-        "options={} (the behaviour this run was made with; data/migrations/dreamer_config_fields.py)")
+ADDED = {"initial_state": "zeros", "imagine_continue": "mean", "critic_loss": "nll"}
+NOTE = ("agent_config gained dreamer.{fields} (the behaviour this run was made with; "
+        "data/migrations/dreamer_config_fields.py)")
 
 
 def migrate(path: Path) -> str:
@@ -34,16 +34,18 @@ def migrate(path: Path) -> str:
     if manifest.get("spec", {}).get("agent") != "dreamerv2":
         return "not a dreamerv2 run"
     recorded = manifest["agent_config"]
-    if all(key in recorded["dreamer"] for key in ADDED) and "options" in recorded:
+    missing = {key: value for key, value in ADDED.items() if key not in recorded["dreamer"]}
+    if not missing and "options" in recorded:
         return "already migrated"
-    migrated = {**recorded, "dreamer": {**recorded["dreamer"], **ADDED}, "options": {}}
+    migrated = {**recorded, "dreamer": {**recorded["dreamer"], **missing}, "options": recorded.get("options", {})}
+    added = [f"{key}={value!r}" for key, value in missing.items()] + ([] if "options" in recorded else ["options={}"])
     now = storage.agent_config_record(RunSpec.from_dict(manifest["spec"]))
     if migrated != now:
         diff = sorted(k for k in now["dreamer"] if now["dreamer"].get(k) != migrated["dreamer"].get(k))
         return f"left alone: its configuration differs from the spec's now beyond the new fields ({diff})"
     manifest["agent_config"] = migrated
     manifest["agent_config_hash"] = storage.hash_spec(migrated)
-    manifest["migrations"] = [*manifest.get("migrations", []), NOTE]
+    manifest["migrations"] = [*manifest.get("migrations", []), NOTE.format(fields=", ".join(added))]
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True))
     tmp.replace(path)

@@ -13,7 +13,7 @@ from otta_lib.agents.exploration import agent_names as _exploration_agents
 FAMILIES: dict[str, AgentFamily] = {family.name: family for family in (
     AgentFamily("exploration", tuple(_exploration_agents(legacy=True)), "otta_lib.agents.exploration.family"),
     AgentFamily("worldcloner", ("worldcloner", "worldcloner-real"), "otta_lib.agents.worldcloner.family"),
-    AgentFamily("dreamer", ("dreamerv3", "dreamerv2", "dreamerv3-cr"), "otta_lib.agents.dreamer.family"),
+    AgentFamily("dreamer", ("dreamerv3", "dreamerv2", "dreamerv3-cr", "dops"), "otta_lib.agents.dreamer.family"),
     # a user's agent from its own file or module (agent_kwargs: factory, name); see docs/agent_protocol.md
     AgentFamily("external", ("external",), "otta_lib.agents.external"),
 )}

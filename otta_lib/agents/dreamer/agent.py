@@ -678,18 +678,24 @@ class DreamerAgent:
         return -(b.weights * (objective + eta * entropy)).mean(), float(entropy.detach().mean())
 
     def _critic_loss(self, b: ImaginedBatch) -> torch.Tensor:
-        """NLL of the λ-return under the critic, plus (V3) a regulariser towards the slow critic's output."""
+        """The critic's loss of the λ-return (its head's NLL, or DOPS' Huber loss of its mean value, thesis
+        eq. 5.2), plus (V3) the same loss towards the slow critic's output."""
         c = self.config
         states = b.feats[:-1].detach()
         out = b.critic_out if b.critic_out is not None else self.critic.net(states)
-        loss = self.critic.nll_of(out, b.returns.detach())
+        if c.critic_loss == "huber":
+            mean = self.critic.mean_of(out)
+            loss_of = lambda target: F.huber_loss(mean, target.detach(), reduction="none", delta=1.0)  # noqa: E731
+        else:
+            loss_of = lambda target: self.critic.nll_of(out, target)  # noqa: E731
+        loss = loss_of(b.returns.detach())
         if c.slow_critic_reg > 0:
             if b.slow_values is not None:
                 slow = b.slow_values
             else:
                 with torch.no_grad():
                     slow = self.slow_critic.mean(states)
-            loss = loss + c.slow_critic_reg * self.critic.nll_of(out, slow)
+            loss = loss + c.slow_critic_reg * loss_of(slow)
         return (b.weights * loss).mean()
 
     @torch.no_grad()

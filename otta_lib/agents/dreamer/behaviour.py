@@ -64,3 +64,4 @@ class BehaviourSplit:
 
     def __call__(self, batch: ImaginedBatch) -> tuple[ImaginedBatch, ImaginedBatch]:
         return batch, batch
+

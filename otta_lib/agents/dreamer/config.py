@@ -28,6 +28,7 @@ FREE_BITS_MODES = ("step", "mean")
 ACTOR_GRADS = ("reinforce", "dynamics")
 RETURN_NORMS = ("percentile", "none")
 CONTINUES = ("mode", "mean")
+CRITIC_LOSSES = ("nll", "huber")
 INITIAL_STATES = ("learned", "zeros")
 
 
@@ -188,6 +189,9 @@ class DreamerConfig:
     entropy_discrete: float = 3e-4       # V3: η = 3e-4 on normalised returns; V2 Atari: 1e-3
     entropy_continuous: float = 3e-4     # V3: 3e-4; V2 DMC: 1e-4
     return_norm: str = "percentile"      # V3 eq. 11: S = EMA(Per95 - Per5), divide by max(1, S); V2: none
+    # The critic's loss: the head's NLL of the λ-return (V3's two-hot, V2's Normal) or, for DOPS (thesis eq. 5.2),
+    # the Huber loss (δ = 1) of the critic's mean value against it, linear in large TD errors.
+    critic_loss: str = "nll"
     retnorm_decay: float = 0.99
     retnorm_limit: float = 1.0
     retnorm_low: float = 0.05
@@ -210,7 +214,7 @@ class DreamerConfig:
         for name, choices in (("head", HEADS), ("activation", ACTIVATIONS), ("free_bits_mode", FREE_BITS_MODES),
                               ("actor_grad_discrete", ACTOR_GRADS), ("actor_grad_continuous", ACTOR_GRADS),
                               ("return_norm", RETURN_NORMS), ("initial_state", INITIAL_STATES),
-                              ("imagine_continue", CONTINUES)):
+                              ("imagine_continue", CONTINUES), ("critic_loss", CRITIC_LOSSES)):
             if getattr(self, name) not in choices:
                 bad(name, f"choose one of {choices}")
         for name in ("batch_size", "seq_len", "horizon", "capacity", "bins", "slow_critic_period"):

@@ -42,12 +42,14 @@ def no_seams(spec, config, options) -> dict:
 @dataclass(frozen=True)
 class Variant:
     """One agent of the family: its Dreamer ``version``, its own ``options`` (name -> default, set through
-    ``agent_kwargs``) and ``seams(spec, config, options) -> dict`` of :class:`~.agent.DreamerAgent` keyword
-    arguments (``selector``, ``bottleneck``, ``behaviour_split``, ``info_fields``)."""
+    ``agent_kwargs``), ``seams(spec, config, options) -> dict`` of :class:`~.agent.DreamerAgent` keyword
+    arguments (``selector``, ``bottleneck``, ``behaviour_split``, ``info_fields``) and the DreamerConfig fields it
+    sets by default (``defaults``)."""
 
     version: str
     seams: Callable[..., dict] = no_seams
     options: dict = field(default_factory=dict)
+    defaults: dict = field(default_factory=dict)   # DreamerConfig fields this variant sets (agent_kwargs override)
 
 
 def curious_replay_seams(spec, config, options) -> dict:
@@ -59,11 +61,31 @@ def curious_replay_seams(spec, config, options) -> dict:
     return {"selector": CuriousReplaySelector(spec.n_envs, config.capacity // spec.n_envs, config.seq_len, constants)}
 
 
+def dops_seams(spec, config, options) -> dict:
+    """DOPS (thesis ch. 5): world-model batches of Curious Replay and uniform samples in exact counts (80/20 by
+    default, ``dops_uniform``), and the actor / critic split of :class:`~.behaviour.DOPSSplit` (``dops_overlap``
+    W); its critic's Huber loss is the variant's default ``critic_loss``."""
+    from otta_lib.agents.dreamer.dops import DOPSSelector, DOPSSplit
+    from otta_lib.agents.dreamer.replay import UniformSelector
+
+    uniform = options["dops_uniform"]
+    if not 0.0 <= uniform <= 1.0:
+        raise ValueError(f"dops_uniform = {uniform!r} is the uniform share of a batch; it must be in [0, 1]")
+    n_uniform = round(config.batch_size * uniform)
+    prioritised = curious_replay_seams(spec, config, options)["selector"]
+    selector = DOPSSelector([prioritised, UniformSelector(config.seq_len)],
+                            [config.batch_size - n_uniform, n_uniform], size=prioritised.priority.size)
+    return {"selector": selector, "behaviour_split": DOPSSplit(options["dops_overlap"], options["cr_alpha"])}
+
+
+_CR_OPTIONS = {"cr_c": 1e4, "cr_beta": 0.7, "cr_alpha": 0.7, "cr_eps": 0.01}
+
 VARIANTS: dict[str, Variant] = {
     "dreamerv3": Variant("v3"),
     "dreamerv2": Variant("v2"),
-    "dreamerv3-cr": Variant("v3", curious_replay_seams,
-                            options={"cr_c": 1e4, "cr_beta": 0.7, "cr_alpha": 0.7, "cr_eps": 0.01}),
+    "dreamerv3-cr": Variant("v3", curious_replay_seams, options=dict(_CR_OPTIONS)),
+    "dops": Variant("v3", dops_seams, options={**_CR_OPTIONS, "dops_uniform": 0.2, "dops_overlap": 0.5},
+                    defaults={"critic_loss": "huber"}),
 }
 
 
@@ -90,6 +112,7 @@ def make_config(spec) -> DreamerAgentConfig:
     if unknown:
         raise ValueError(f"unknown {spec.agent} hyper-parameters {unknown}; allowed: {allowed}")
     options = {name: kwargs.pop(name, default) for name, default in own.options.items()}
+    kwargs = {**own.defaults, **kwargs}
     preset = kwargs.pop("preset", spec.scale)
     observation = kwargs.pop("observation", "vector")
     if observation not in OBSERVATIONS:
