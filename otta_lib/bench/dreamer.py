@@ -257,3 +257,65 @@ def main(out: str = "data/bench/dreamer.json", size: str = "small", updates: int
     tmp.replace(out)
     print(f"written to {out}; against sheeprl, measured side by side: make bench-peers")
     return 0
+
+
+def selectors(out: str = "data/bench/dreamer_selectors.json", updates: int = 6, repeats: int = 3,
+              prefill: int = 4096) -> int:
+    """Chapter 5's replay cost at the ``small`` preset (one thread, NovGrid DoorKey-6, 3 sub-envs): CPU seconds of
+    a full update for DreamerV3 (uniform), DreamerV3 + Curious Replay and DOPS, timed in alternation (``repeats``
+    rounds of ``updates`` each), and the share of an update spent drawing from the replay and writing priorities
+    back (``selector.sample`` + ``selector.update``). Targets (issue 36): that share ≤ 5%, DOPS ≤ 1.1× uniform."""
+    from dataclasses import replace
+
+    from otta_lib.agents import get_family
+    from otta_lib.experiments.presets import sweep
+
+    torch.set_num_threads(1)
+    base = next(s for s in sweep("worldcloner", "small") if s.agent == "dreamerv2" and s.novelty == "DoorKeyChange")
+    agents = {}
+    for name in ("dreamerv3", "dreamerv3-cr", "dops"):
+        spec = replace(base, agent=name, agent_kwargs={"preset": "small", "prefill": 10**9})
+        built = get_family(name).build(spec, spec.agent_config()).agent
+        built.learn(prefill, _NullRecorder())
+        selector, spent = built.replay.selector, []
+        for method in ("sample", "update"):
+            def timed(*args, _f=getattr(selector, method)):
+                c0 = time.process_time()
+                out = _f(*args)
+                spent.append(time.process_time() - c0)
+                return out
+            setattr(selector, method, timed)
+        built._update()                          # warm-up
+        agents[name] = (built, spent)
+    cpu = {name: [] for name in agents}
+    share = {name: [] for name in agents}
+    for _ in range(repeats):
+        for name, (agent, spent) in agents.items():
+            spent.clear()
+            c0 = time.process_time()
+            for _ in range(updates):
+                agent._update()
+            elapsed = time.process_time() - c0
+            cpu[name].append(elapsed / updates)
+            share[name].append(sum(spent) / elapsed)
+    rows = {name: {"cpu_s_per_update": float(np.median(cpu[name])), "cpu_s_per_update_all": cpu[name],
+                   "selector_share_of_update": float(np.median(share[name]))} for name in agents}
+    for name in agents:
+        rows[name]["ratio_to_uniform"] = rows[name]["cpu_s_per_update"] / rows["dreamerv3"]["cpu_s_per_update"]
+        print(f"{name:>13}: {rows[name]['cpu_s_per_update']:.3f} CPU-s per update "
+              f"({rows[name]['ratio_to_uniform']:.2f}x uniform), replay draw + priority write-back "
+              f"{100 * rows[name]['selector_share_of_update']:.2f}% of it", flush=True)
+    try:
+        load = os.getloadavg()
+    except OSError:
+        load = None
+    result = {"benchmark": "chapter 5's replay selectors at the small preset: CPU-s per full update, alternated",
+              "targets": {"selector_share_of_update": 0.05, "dops_ratio_to_uniform": 1.1},
+              "machine": {"python": platform.python_version(), "torch": torch.__version__,
+                          "processor": platform.processor() or platform.machine()},
+              "load_average_at_end": load, "updates": updates, "repeats": repeats, "rows": rows}
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(out).with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result, indent=2))
+    tmp.replace(out)
+    return 0
