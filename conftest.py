@@ -23,7 +23,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent
-REPO_TREE = {"tests/test_site.py", "tests/test_reports.py", "tests/test_report_guards.py", "tests/test_figure_style.py"}
+REPO_TREE = {"tests/test_site.py", "tests/test_reports.py", "tests/test_report_guards.py", "tests/test_figure_style.py",
+             "tests/test_ledgers.py"}
 RAY = {"tests/test_ray_cluster.py", "tests/test_runner.py"}
 FIRST = ("repo-tree", "tests/test_pipeline.py", "ray")
 

@@ -78,6 +78,7 @@ __all__ = [
     "TRANSFER_AUC_WEIGHTINGS",
     "SOURCE_LEVELS",
     "no_adaptation_performance",
+    "old_path_return",
     "shortcut_discovery",
     "converged",
     "adaptive_frequency",
@@ -622,7 +623,8 @@ def no_adaptation_performance(
     ``nan`` when the run has no ``phase`` episodes or no such episode was logged (an agent that updates inside
     its first post-novelty episode, without an evaluation at the injection): no episode of the old policy in
     the new env exists to read. Unlike :func:`resilience`'s ``Q`` it never falls back to an episode played
-    while the policy was already changing. On a shortcut novelty this is "the old path's return".
+    while the policy was already changing. Shortcut discovery compares with :func:`old_path_return`, the best
+    reading of the old policy, not with this one.
     """
     _check_choice("no_adapt", no_adapt, _NO_ADAPT)
     max_episodes = _check_int("max_episodes", max_episodes)
@@ -791,6 +793,47 @@ def transfer_auc_label(weighting="steps") -> str:
     return f"Tr-AUC ({TRANSFER_AUC_WEIGHTINGS[weighting]})"
 
 
+def old_path_return(
+    table: pd.DataFrame,
+    *,
+    phase: str = "post",
+    max_episodes: int = 10,
+    injection_step: float | None = None,
+) -> float:
+    """The old path's return: the best the pre-novelty policy achieves in the ``phase`` environment before any
+    post-novelty update. The one definition every reading of shortcut discovery uses.
+
+    * Where the runner evaluated the old policy at the injection (an evaluation batch of ``phase`` played before
+      any post-novelty update, as :func:`no_adaptation_performance` with ``no_adapt="eval"`` reads it): the
+      **best over its evaluation modes** of the batch's mean return (greedy beside sampled actions). A stochastic
+      policy's sampled episodes sit below what the same policy's path gives greedily (LavaProof: 0.956 sampled,
+      0.970 greedy), so a run that only sharpens onto the old path after the novelty would otherwise "find a
+      shortcut" it never took.
+    * Otherwise (no evaluation at the injection): the mean return of the first ``max_episodes`` post-novelty
+      training episodes, which must all have ended before any post-novelty update (a full ``max_episodes`` of
+      them; fewer: ``nan``).
+
+    ``nan`` when the run has no ``phase`` episodes or neither reading exists. There is deliberately no choice of
+    reading: a caller that compared the asymptote with the sampled training episodes where a greedy evaluation
+    of the same old policy scored higher would count sharpening as discovery.
+    """
+    max_episodes = _check_int("max_episodes", max_episodes)
+    df = _prepare(table)
+    if not _has_phase(df, phase):
+        return math.nan
+    return _old_path_return(df, phase, max_episodes, injection_step)
+
+
+def _old_path_return(df: pd.DataFrame, phase: str, max_episodes: int, injection_step) -> float:
+    """:func:`old_path_return` on a prepared table that has ``phase``."""
+    modes = sorted(set(df.loc[df["eval"] & (df["phase"] == phase), "eval_mode"]))
+    readings = [_no_adapt(df, phase, "eval", mode, max_episodes, injection_step, max_episodes) for mode in modes]
+    readings = [q for q in readings if not math.isnan(q)]
+    if readings:
+        return float(max(readings))
+    return _no_adapt(df, phase, "train", None, max_episodes, injection_step, max_episodes)
+
+
 def shortcut_discovery(
     table: pd.DataFrame,
     *,
@@ -801,7 +844,6 @@ def shortcut_discovery(
     margin: float = 0.01,
     episodes: str = "train",
     eval_mode: str | None = None,
-    no_adapt: str | None = None,
     max_episodes: int = 10,
     injection_step: float | None = None,
 ) -> dict:
@@ -809,21 +851,21 @@ def shortcut_discovery(
 
     Returns ``{"old_path_return", "target_asymptote", "shortcut_discovered", "steps_to_shortcut"}``:
 
-    * ``old_path_return`` ``Q``: :func:`no_adaptation_performance` -- the pre-novelty policy's mean return in the
-      *new* environment before any post-novelty update (``no_adapt``: by default from the same kind of
-      episodes as the asymptote, ``episodes``; training episodes need a full ``max_episodes`` of them). This,
-      not the source asymptote, is "the old solution still works": it measures the old path where the shortcut
-      now exists, so it is right whether or not the novelty changed the old path's return too; the source
-      asymptote measures it in the old environment.
-    * ``target_asymptote`` ``A``: :func:`asymptotic_performance` of ``phase`` (last ``last_n`` episodes).
-    * ``shortcut_discovered``: ``A > Q' + margin * |Q'|``, a Python ``bool``; ``None`` where ``Q`` or ``A`` is
-      ``nan``. ``Q'`` is ``Q``, or where the evaluation at the injection also ran in other modes (deterministic
-      beside stochastic), the best of them: the most the old path gives the old policy. ``margin`` (default
-      0.01, i.e. 1% of the old return) keeps sampling noise from counting: two samples of the same stochastic
-      policy on the old path differ by a fraction of a percent, while a
-      MiniGrid shortcut of even a few steps gains more (LavaProof's: 0.970 -> 0.9925, +2.3%).
+    * ``old_path_return`` ``Q``: :func:`old_path_return` -- the best the pre-novelty policy achieves in the *new*
+      environment before any post-novelty update, from the evaluation at the injection where there is one (best
+      over its modes), else from its first ``max_episodes`` frozen training episodes. This, not the source
+      asymptote, is "the old solution still works": it measures the old path where the shortcut now exists, so
+      it is right whether or not the novelty changed the old path's return too. It takes no ``no_adapt``: no
+      caller can compare with a lower reading of the same old policy (sampled training episodes where a greedy
+      evaluation scored more), which would count a policy sharpening onto its old path as a discovery.
+    * ``target_asymptote`` ``A``: :func:`asymptotic_performance` of ``phase`` (last ``last_n`` episodes of the
+      ``episodes`` curve, of ``eval_mode`` for evaluation episodes).
+    * ``shortcut_discovered``: ``A > Q + margin * |Q|``, a Python ``bool``; ``None`` where ``Q`` or ``A`` is
+      ``nan``. ``margin`` (default 0.01, i.e. 1% of the old return) keeps sampling noise from counting: two
+      samples of the same stochastic policy on the old path differ by a fraction of a percent, while a MiniGrid
+      shortcut of even a few steps gains more (LavaProof's: 0.970 -> 0.9925, +2.3%).
     * ``steps_to_shortcut``: env steps from the injection point to the end of the first ``phase`` episode whose
-      trailing ``window``-episode mean exceeds ``Q' + margin * |Q'|``; ``nan`` unless the shortcut was
+      trailing ``window``-episode mean exceeds ``Q + margin * |Q|``; ``nan`` unless the shortcut was
       discovered (a curve that crossed and fell back found nothing it kept), or if the smoothed curve never
       crossed (possible only with ``window > last_n``).
 
@@ -837,27 +879,19 @@ def shortcut_discovery(
     margin = _check_finite_number("margin", margin)
     if margin < 0:
         raise ValueError(f"margin must be >= 0, got {margin!r}")
-    no_adapt = _resolve_no_adapt(no_adapt, episodes)
+    _check_choice("episodes", episodes, ("train", "eval"))
     out = dict(old_path_return=math.nan, target_asymptote=math.nan, shortcut_discovered=None,
                steps_to_shortcut=math.nan)
     df = _prepare(table)
     if not _has_phase(df, phase):
         return out
     curve = _select(df, phase, episodes, eval_mode)
-    q = _no_adapt(df, phase, no_adapt, eval_mode, max_episodes, injection_step, max_episodes)
+    q = _old_path_return(df, phase, max_episodes, injection_step)
     a = _asymptote(curve, last_n)
     out.update(old_path_return=q, target_asymptote=a)
     if math.isnan(q) or math.isnan(a):
         return out
-    best = q
-    if no_adapt in ("auto", "eval") and df["eval"].any():
-        # Where the injection evaluation also ran the old policy in other modes (greedy as well as sampled
-        # actions), the bar is the best of them: a stochastic policy that only sharpens on the old path after the
-        # novelty (A2C on LavaProof: sampled 0.946 -> 0.964, below the old path's greedy 0.97) found nothing new.
-        for mode in sorted(set(df.loc[df["eval"], "eval_mode"]) - {eval_mode}):
-            other = _no_adapt(df, phase, "eval", mode, max_episodes, injection_step, max_episodes)
-            best = best if math.isnan(other) else max(best, other)
-    bar = best + margin * abs(best)
+    bar = q + margin * abs(q)
     out["shortcut_discovered"] = bool(a > bar)
     if out["shortcut_discovered"]:
         smoothed = _smooth(curve["ret"].reset_index(drop=True), window, mp)
@@ -985,10 +1019,11 @@ def run_summary(
     for runs on vector envs, where the table alone can only bound them (see :func:`injection_step`).
     ``weighting`` / ``source_level`` go to :func:`transfer_auc` (and ``source_level`` to :func:`resilience`),
     ``old_solution`` to the efficiencies, ``shortcut_margin`` to :func:`shortcut_discovery`. ``no_adapt``
-    (:func:`no_adaptation_performance`; by default the kind of ``episodes``) is how the old solution is read, for
-    the efficiencies' rule, ``no_adaptation_performance`` and shortcut discovery alike: an agent that updates
-    within its first post-novelty training episodes (A2C, Dreamer) has no such episodes to read, so compare agents
-    with ``no_adapt="eval"``, the evaluation the runner plays at the injection before any post-novelty update.
+    (:func:`no_adaptation_performance`; by default the kind of ``episodes``) is how the old solution is read for
+    the efficiencies' rule and ``no_adaptation_performance``: an agent that updates within its first post-novelty
+    training episodes (A2C, Dreamer) has no such episodes to read, so compare agents with ``no_adapt="eval"``, the
+    evaluation the runner plays at the injection before any post-novelty update. Shortcut discovery takes no
+    ``no_adapt``: it always compares with :func:`old_path_return`.
 
     Identifying columns (``run_id, experiment, env_id, novelty, agent, seed, scale``) present in the table are
     copied; ``converged_source`` / ``converged_target`` are :func:`converged` on ``pre`` / ``phase``, ``None``
@@ -997,9 +1032,11 @@ def run_summary(
     * ``transfer_auc_weighting``: the Tr-AUC weighting used (``"steps"`` / ``"episodes"``), so that every table
       built from these rows can say which (:func:`transfer_auc_label`);
     * ``source_asymptote``: the source plateau (:func:`asymptotic_performance` of ``pre``);
-    * ``no_adaptation_performance``: the old solution's return in the new env (read from ``episodes``; from
+    * ``no_adaptation_performance``: the old solution's return in the new env (read with ``no_adapt``; from
       training episodes, a full 10 played before the first post-novelty update), the number the efficiency rule
-      and :func:`shortcut_discovery` compare with;
+      compares with;
+    * ``old_path_return``: :func:`old_path_return`, the best the old solution achieves in the new env, the
+      number :func:`shortcut_discovery` compares with;
     * ``old_solution_meets_threshold``: whether it is ``>=`` the adaptive-efficiency level (``threshold`` times
       the target asymptote), i.e. why the efficiencies are ``nan`` under ``old_solution="undefined"``;
       ``None`` when either side is undefined;
@@ -1047,9 +1084,10 @@ def run_summary(
     out["old_solution_meets_threshold"] = (None if math.isnan(q) or math.isnan(a) or a <= 0
                                            else bool(q >= threshold * a))
     out["old_solution_converged"] = None if math.isnan(q) else bool(q >= converge_threshold * reference)
+    # the old path's return is shortcut discovery's own (metrics.old_path_return), whatever no_adapt says: the
+    # best reading of the old policy, not necessarily the number the efficiencies' rule compares with
     found = shortcut_discovery(table, phase=phase, last_n=last_n, window=window, margin=shortcut_margin,
-                               injection_step=injection_step, no_adapt=no_adapt, **curve)
-    del found["old_path_return"]  # the same number as no_adaptation_performance (same episodes and rule)
+                               injection_step=injection_step, **curve)
     del found["target_asymptote"]  # asymptotic_performance
     out.update(found)
     return out

@@ -524,12 +524,15 @@ def unit_label(exponent: int, unit: str = "") -> str:
 
 def scaled_cell(row, exponent: int, *, digits: int = 3) -> str:
     """:func:`otta_lib.stats.format_ci` of an aggregate ``row`` (``estimate, ci_low, ci_high, n_runs``) in units
-    of ``10**exponent``: ``"0.961 [0.549, 1.12] (n=4)"`` for 9.61e4 [5.49e4, 1.12e5] at exponent 5."""
+    of ``10**exponent``: ``"0.961 [0.549, 1.12] (n=4)"`` for 9.61e4 [5.49e4, 1.12e5] at exponent 5. The counts
+    of a row of :func:`otta_lib.stats.efficiency_over_runs` (``runs, failed, old_path, undefined``), where the row
+    has them, are passed on, so the cell says which runs it left out and why."""
     from otta_lib import stats
 
     scale = 10.0 ** -exponent
     scaled = {k: row[k] * scale if row.get(k) is not None else None for k in ("estimate", "ci_low", "ci_high")}
-    return stats.format_ci(scaled["estimate"], scaled["ci_low"], scaled["ci_high"], row["n_runs"], digits=digits)
+    counts = {k: row.get(k) for k in ("runs", "failed", "old_path", "undefined") if row.get(k) is not None}
+    return stats.format_ci({**scaled, "n_runs": row["n_runs"], **counts}, digits=digits)
 
 
 def _steps(n: int) -> str:

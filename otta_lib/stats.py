@@ -67,6 +67,9 @@ __all__ = [
     "conditioning_label",
     "score_matrix",
     "rate",
+    "rate_difference",
+    "efficiency_over_runs",
+    "range_difference",
     "shortcut_discovery_rate",
     "adaptive_frequency",
     "format_ci",
@@ -606,6 +609,7 @@ def probability_of_improvement_over(
     seed: int = 0,
     confidence: float = 0.95,
     min_runs: int = MIN_RUNS,
+    interval: str = "bootstrap",
 ) -> pd.DataFrame:
     """P(X > baseline) on ``value`` for every other algorithm X of a per-run table, task by task, over the runs
     the thesis compares.
@@ -621,11 +625,20 @@ def probability_of_improvement_over(
     the remaining baseline runs on that task, with the scores negated where lower is better
     (``higher_is_better``; ``None`` reads :data:`HIGHER_IS_BETTER` and is a ``ValueError`` for an unknown
     metric), so ``estimate > 0.5`` always means X is better. One task at a time, because after conditioning
-    the runs left differ between tasks. Returns columns ``<task>, algorithm, metric, estimate, ci_low,
-    ci_high, n_x, n_y`` (runs compared), ``runs_x, runs_y`` (runs before conditioning) and ``conditioned_on``
-    (:func:`conditioning_label`); the estimate is ``nan`` where a side has no run left, the bounds ``nan`` where
-    a side has fewer than ``min_runs``.
+    the runs left differ between tasks.
+
+    ``interval``: ``"bootstrap"`` (default: rliable's stratified percentile bootstrap, trustworthy from 20 runs
+    per side by :mod:`otta_lib.coverage`) or ``"score"`` (:func:`poi_score_interval`, Newcombe's score interval,
+    trustworthy from 5: the one a verdict at this project's n reads; computed at any n, the verdict rule decides
+    whether it may be used). Returns columns ``<task>, algorithm, metric, estimate, ci_low, ci_high, n_x, n_y``
+    (runs compared), ``runs_x, runs_y`` (runs before conditioning), ``conditioned_on``
+    (:func:`conditioning_label`) and ``interval`` (the name :data:`otta_lib.coverage.INTERVALS` gives it:
+    ``"poi_bootstrap"`` or ``"poi_score"``, which :meth:`otta_lib.verdicts.Claim.check` reads); the estimate is
+    ``nan`` where a side has no run left, the bootstrap's bounds ``nan`` where a side has fewer than
+    ``min_runs``.
     """
+    if interval not in _POI_INTERVALS:
+        raise ValueError(f"interval must be one of {list(_POI_INTERVALS)}, got {interval!r}")
     _need_columns(per_run, value, algorithm, task)
     on_t = _resolve_on(on, value)
     if higher_is_better is None:
@@ -653,15 +666,35 @@ def probability_of_improvement_over(
             if a == baseline:
                 continue
             x = scores(a, kept)
-            if len(x) and len(y):
+            if not (len(x) and len(y)):
+                p = dict(estimate=math.nan, ci_low=math.nan, ci_high=math.nan, n_x=len(x), n_y=len(y))
+            elif interval == "score":
+                p = poi_score_interval(x, y, confidence=confidence)
+            else:
                 p = probability_of_improvement(x[:, None], y[:, None], reps=reps, seed=seed,
                                                confidence=confidence, min_runs=min_runs)
-            else:
-                p = dict(estimate=math.nan, ci_low=math.nan, ci_high=math.nan, n_x=len(x), n_y=len(y))
             rows.append({task: t, "algorithm": a, "metric": value, **p, "runs_x": total(a),
-                         "runs_y": total(baseline), "conditioned_on": _CONDITION_WORDS[on_t]})
+                         "runs_y": total(baseline), "conditioned_on": _CONDITION_WORDS[on_t],
+                         "interval": _POI_INTERVALS[interval]})
     return pd.DataFrame(rows, columns=[task, "algorithm", "metric", "estimate", "ci_low", "ci_high", "n_x", "n_y",
-                                       "runs_x", "runs_y", "conditioned_on"])
+                                       "runs_x", "runs_y", "conditioned_on", "interval"])
+
+
+#: probability_of_improvement_over's intervals, by the names otta_lib.coverage.INTERVALS gives them.
+_POI_INTERVALS = {"bootstrap": "poi_bootstrap", "score": "poi_score"}
+
+
+def _outcomes(outcomes) -> list[bool]:
+    """One boolean per run, ``None``/``nan`` (outcome undefined for that run) left out; anything else is a
+    ValueError naming it."""
+    kept = []
+    for v in list(outcomes):
+        if v is None or (isinstance(v, (float, np.floating)) and math.isnan(v)):
+            continue
+        if not isinstance(v, (bool, np.bool_)) and v not in (0, 1):
+            raise ValueError(f"outcomes must be booleans (or None for undefined), got {v!r}")
+        kept.append(bool(v))
+    return kept
 
 
 def rate(outcomes, *, confidence: float = 0.95, min_runs: int = MIN_RUNS) -> dict:
@@ -678,13 +711,7 @@ def rate(outcomes, *, confidence: float = 0.95, min_runs: int = MIN_RUNS) -> dic
     if isinstance(confidence, bool) or not isinstance(confidence, (int, float)) or not (0 < confidence < 1):
         raise ValueError(f"confidence must be a number in (0, 1), got {confidence!r}")
     min_runs = _check_min_runs(min_runs)
-    kept = []
-    for v in list(outcomes):
-        if v is None or (isinstance(v, (float, np.floating)) and math.isnan(v)):
-            continue
-        if not isinstance(v, (bool, np.bool_)) and v not in (0, 1):
-            raise ValueError(f"outcomes must be booleans (or None for undefined), got {v!r}")
-        kept.append(bool(v))
+    kept = _outcomes(outcomes)
     n, k = len(kept), int(sum(kept))
     out = dict(estimate=math.nan, ci_low=math.nan, ci_high=math.nan, n_runs=n, successes=k)
     if n == 0:
@@ -699,6 +726,24 @@ def rate(outcomes, *, confidence: float = 0.95, min_runs: int = MIN_RUNS) -> dic
         out["ci_low"] = 0.0 if k == 0 else max(0.0, centre - half)
         out["ci_high"] = 1.0 if k == n else min(1.0, centre + half)
     return out
+
+
+def rate_difference(outcomes_x, outcomes_y, *, confidence: float = 0.95) -> dict:
+    """The difference of two rates, ``p_x - p_y``, from one boolean outcome per run on each side, with
+    Newcombe's hybrid score interval (:func:`newcombe_difference`).
+
+    ``None``/``nan`` outcomes are left out, as :func:`rate` leaves them out. Two rates are compared this way
+    rather than by P(X > Y) over 0/1 outcomes with the bootstrap: when every run of both sides scored the same
+    (0 of 29 against 0 of 10), that bootstrap is the zero-width ``[0.5, 0.5]`` and reads as certainty, while
+    Newcombe's interval is about ``[-0.28, 0.12]``: the data cannot tell. Returns ``{"estimate", "ci_low",
+    "ci_high", "n_x", "n_y", "successes_x", "successes_y", "interval"}`` (``interval``: ``"newcombe"``, the name
+    :data:`otta_lib.coverage.INTERVALS` gives it); ``nan`` estimate and bounds where a side has no run.
+    """
+    x, y = _outcomes(outcomes_x), _outcomes(outcomes_y)
+    if not (x and y):
+        return dict(estimate=math.nan, ci_low=math.nan, ci_high=math.nan, n_x=len(x), n_y=len(y),
+                    successes_x=int(sum(x)), successes_y=int(sum(y)), interval="newcombe")
+    return {**newcombe_difference(int(sum(x)), len(x), int(sum(y)), len(y), confidence), "interval": "newcombe"}
 
 
 def _groups(per_run: pd.DataFrame, by) -> list:
@@ -779,7 +824,9 @@ def adaptive_frequency(
     path still works, which would make the frequency 1.0 for every method. ``"measure"`` counts it. Needs
     boolean ``converged_source`` / ``converged_target`` on the counted runs. Returns one row per group of
     ``by`` with ``runs``, ``converged_source``, ``old_solution`` (runs left out), ``n_runs`` (counted),
-    ``estimate, ci_low, ci_high`` and ``conditioned_on``; ``nan`` estimate where no run is left.
+    ``successes`` (counted runs that converged on the second task), ``estimate, ci_low, ci_high`` (Wilson, the
+    interval :data:`otta_lib.coverage.INTERVALS` calls ``"wilson"``) and ``conditioned_on``; ``nan`` estimate
+    where no run is left.
     """
     if old_solution not in ("undefined", "measure"):
         raise ValueError(f"old_solution must be 'undefined' or 'measure', got {old_solution!r}")
@@ -796,22 +843,139 @@ def adaptive_frequency(
         outcomes = [True] * len(counted) + [False] * (int((~left_out).sum()) - len(counted))
         r = rate(outcomes, confidence=confidence, min_runs=min_runs)
         rows.append({**dict(zip(by, key)), "runs": len(_in_group(per_run, by, key)), "converged_source": len(g),
-                     "old_solution": int(left_out.sum()), "n_runs": r["n_runs"], "estimate": r["estimate"],
-                     "ci_low": r["ci_low"], "ci_high": r["ci_high"],
+                     "old_solution": int(left_out.sum()), "n_runs": r["n_runs"], "successes": r["successes"],
+                     "estimate": r["estimate"], "ci_low": r["ci_low"], "ci_high": r["ci_high"],
                      "conditioned_on": _CONDITION_WORDS[("source",)]})
-    return pd.DataFrame(rows, columns=by + ["runs", "converged_source", "old_solution", "n_runs", "estimate",
-                                            "ci_low", "ci_high", "conditioned_on"])
+    return pd.DataFrame(rows, columns=by + ["runs", "converged_source", "old_solution", "n_runs", "successes",
+                                            "estimate", "ci_low", "ci_high", "conditioned_on"])
+
+
+def efficiency_over_runs(per_run: pd.DataFrame, value: str, *, reps: int = 2000, seed: int = 0,
+                         confidence: float = 0.95, min_runs: int = MIN_RUNS) -> dict:
+    """The IQM of a post-novelty efficiency over the runs the thesis averages it over, and what became of the
+    others: one cell of a table such as Table 6.1 or 4.2.
+
+    Of the rows of ``per_run`` (one agent on one task) that converged on the first task -- ``runs`` of them --
+    those that never converged on the second are ``failed`` (they failed to adapt within the budget; the thesis
+    averages efficiencies over "runs that converged on both tasks", which drops them); of the rest, those whose
+    ``value`` is ``nan`` because the old solution already met the level are ``old_path``
+    (``old_solution_meets_threshold`` true: nothing was adapted), those ``nan`` for another reason (or whose
+    target convergence is unknown, ``None``) are ``undefined``, and the others, ``n_runs`` of them, are
+    aggregated (:func:`aggregate`, IQM with its percentile-bootstrap CI; ``nan`` bounds under ``min_runs``).
+
+    A cell that printed only that IQM and its ``n_runs`` would show n = 4 beside a column with n = 5, and
+    "undefined" where no run adapted at all; :func:`format_ci` of the returned row prints both counts and why
+    (``"20.6 [6.56, 30.6] (n=4 of 5: 1 failed to adapt)"``, ``"failed to adapt (0 of 5)"``). ``value`` must be
+    a lower-is-better efficiency of :data:`HIGHER_IS_BETTER`. Returns ``{"estimate", "ci_low", "ci_high",
+    "n_runs", "runs", "failed", "old_path", "undefined", "conditioned_on"}``.
+    """
+    if value not in HIGHER_IS_BETTER or HIGHER_IS_BETTER[value]:
+        allowed = sorted(k for k, up in HIGHER_IS_BETTER.items() if not up)
+        raise ValueError(f"efficiency_over_runs takes a lower-is-better efficiency; got {value!r}, allowed: {allowed}")
+    _need_columns(per_run, value, "converged_source", "converged_target")
+    src = converged_runs(per_run, on="source")
+
+    def is_true(v):
+        return v is True or v is np.True_
+
+    target = src["converged_target"].map(lambda v: None if v is None or (isinstance(v, float) and math.isnan(v))
+                                         else bool(v))
+    failed = target.map(lambda v: v is False).to_numpy(dtype=bool)
+    adapted = target.map(lambda v: v is True).to_numpy(dtype=bool)
+    values = src[value].to_numpy(dtype=float)
+    old = (src["old_solution_meets_threshold"].map(is_true).to_numpy(dtype=bool)
+           if "old_solution_meets_threshold" in src.columns else np.zeros(len(src), dtype=bool))
+    kept = adapted & ~np.isnan(values)
+    old_path = adapted & np.isnan(values) & old
+    out = dict(estimate=math.nan, ci_low=math.nan, ci_high=math.nan, n_runs=int(kept.sum()), runs=len(src),
+               failed=int(failed.sum()), old_path=int(old_path.sum()),
+               undefined=int(len(src) - kept.sum() - failed.sum() - old_path.sum()),
+               conditioned_on=_CONDITION_WORDS[("source", "target")])
+    if kept.any():
+        a = aggregate({value: values[kept]}, ("iqm",), reps=reps, seed=seed, confidence=confidence,
+                      min_runs=min_runs).iloc[0]
+        out.update(estimate=float(a["estimate"]), ci_low=float(a["ci_low"]), ci_high=float(a["ci_high"]))
+    return out
+
+
+def range_difference(first: Mapping[str, Mapping[str, Sequence[float]]],
+                     second: Mapping[str, Mapping[str, Sequence[float]]], *, reps: int = 2000, seed: int = 0,
+                     confidence: float = 0.95) -> dict:
+    """How much more the methods differ on one set of tasks than on another: the mean over the tasks of
+    ``first`` of the range (largest minus smallest) of the methods' IQMs, minus the same over the tasks of
+    ``second``, with a percentile-bootstrap CI that resamples each (task, method)'s runs on their own.
+
+    ``first``, ``second``: task -> method -> that method's per-run scores on the task (1-D, no NaN). Every task
+    of both must hold the **same methods**: a range over 8 methods is not comparable with one over 11 (more
+    methods, a wider range), so a different set is a ``ValueError`` naming it. The bootstrap draws from
+    ``numpy.random.default_rng(seed)`` (the global generator is left alone). Each range rests on IQM
+    bootstraps, so a verdict reads it as ``"iqm_bootstrap"`` (trustworthy from 10 runs per cell by
+    :mod:`otta_lib.coverage`), over the fewest runs of any cell. Returns ``{"estimate", "ci_low", "ci_high",
+    "n_runs"`` (the fewest runs of any cell), ``"methods"`` (their names, sorted), ``"interval"``
+    (``"iqm_bootstrap"``)``}``.
+    """
+    _check_common(reps, seed, confidence)
+    cells = {**{("first", t): m for t, m in first.items()}, **{("second", t): m for t, m in second.items()}}
+    if not first or not second:
+        raise ValueError("range_difference needs at least one task on each side")
+    methods = {key: sorted(m) for key, m in cells.items()}
+    reference = next(iter(methods.values()))
+    if len(reference) < 2:
+        raise ValueError(f"a range needs at least two methods per task, got {reference}")
+    for (side, task), names in methods.items():
+        if names != reference:
+            raise ValueError(f"every task must hold the same methods: {task!r} ({side}) has {names}, "
+                             f"another task {reference}")
+    rng = np.random.default_rng(seed)
+    point, boot, fewest = {}, {}, None
+    for key, by_method in cells.items():
+        iqms, draws = [], []
+        for name in reference:
+            v = _one_task(f"scores of {name!r} on {key[1]!r}", by_method[name])
+            fewest = len(v) if fewest is None else min(fewest, len(v))
+            iqms.append(float(iqm(v)))
+            draws.append(_iqm_of_each(v[rng.integers(len(v), size=(int(reps), len(v)))]))
+        point[key] = max(iqms) - min(iqms)
+        boot[key] = np.ptp(np.stack(draws), axis=0)
+
+    def difference(values):
+        return (np.mean([values[k] for k in values if k[0] == "first"], axis=0)
+                - np.mean([values[k] for k in values if k[0] == "second"], axis=0))
+
+    alpha = (1.0 - confidence) / 2
+    low, high = np.percentile(difference(boot), [100 * alpha, 100 * (1 - alpha)])
+    return dict(estimate=float(difference(point)), ci_low=float(low), ci_high=float(high), n_runs=int(fewest),
+                methods=list(reference), interval="iqm_bootstrap")
+
+
+#: The runs a cell leaves out, as format_ci words them (the counts of efficiency_over_runs).
+_LEFT_OUT = (("failed", "failed to adapt"), ("old_path", "old path already met the level"),
+             ("undefined", "undefined"))
+
+
+def _count(row, key) -> int:
+    """A count column of a row, 0 where it is missing or NaN (a table that mixes rows with and without it)."""
+    v = row.get(key) if hasattr(row, "get") else None
+    if v is None or (isinstance(v, (float, np.floating)) and math.isnan(v)):
+        return 0
+    return int(v)
 
 
 def format_ci(estimate, ci_low=None, ci_high=None, n=None, *, digits: int = 3, min_runs: int = MIN_RUNS) -> str:
     """One table cell: ``"0.912 [0.88, 0.94] (n=5)"``; ``"0.912 (n=2, no CI)"`` under ``min_runs`` runs or
     without bounds; ``"undefined (n=5)"`` for a ``nan`` estimate over runs; ``"— (n=0)"`` with no run.
 
+    A row of :func:`efficiency_over_runs` (with ``runs``, ``failed``, ``old_path``, ``undefined``) says which runs
+    it left out and why, so that a failure never reads as a blank and two columns never show different n
+    unexplained: ``"20.6 [6.56, 30.6] (n=4 of 5: 1 failed to adapt)"``; ``"failed to adapt (0 of 5)"`` where no
+    run adapted; ``"undefined: old path already met the level (n=4)"`` where every run's old solution did.
+
     ``estimate`` may instead be a row (mapping / Series) of :func:`aggregate` (``estimate, ci_low, ci_high,
     n_runs``) or :func:`probability_of_improvement` / :func:`probability_of_improvement_over` (``n_x, n_y``:
     printed ``n=4 vs 5``, the smaller deciding whether a CI is shown). ``n`` is required: an interval is
     never printed without the count it rests on.
     """
+    row = None
     if isinstance(estimate, (Mapping, pd.Series)):
         row = estimate
         estimate, ci_low, ci_high = row["estimate"], row.get("ci_low"), row.get("ci_high")
@@ -828,8 +992,22 @@ def format_ci(estimate, ci_low=None, ci_high=None, n=None, *, digits: int = 3, m
     def num(v):
         return f"{float(v):.{digits}g}"
 
+    # the runs a row of efficiency_over_runs left out, and why (other rows' "runs", e.g. shortcut_discovery_rate's
+    # runs before conditioning, are not counts of runs left out of this estimate)
+    counted = row is not None and any(key in row for key, _ in _LEFT_OUT)
+    runs = _count(row, "runs") if counted else 0
+    left_out = {key: _count(row, key) for key, _ in _LEFT_OUT} if counted else {}
+    why = ", ".join(f"{left_out[key]} {word}" for key, word in _LEFT_OUT if left_out.get(key))
+    if len(counts) == 1 and runs > counts[0] and why:
+        n_text = f"n={counts[0]} of {runs}: {why}"
     est = math.nan if estimate is None else float(estimate)
     if math.isnan(est):
+        if len(counts) == 1 and counts[0] == 0 and runs:
+            if left_out.get("failed") == runs:
+                return f"failed to adapt (0 of {runs})"
+            if left_out.get("old_path") == runs:
+                return f"undefined: old path already met the level (n={runs})"
+            return f"undefined ({n_text})"
         return f"— ({n_text})" if min(counts) == 0 else f"undefined ({n_text})"
     bounds = [math.nan if v is None else float(v) for v in (ci_low, ci_high)]
     if min(counts) < min_runs or any(math.isnan(b) for b in bounds):

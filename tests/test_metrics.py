@@ -509,18 +509,19 @@ def test_shortcut_discovery_hand_computed():
     assert M.shortcut_discovery(noisy, margin=0.0)["steps_to_shortcut"] == 110  # first window with one 0.975
     # a stochastic policy that only sharpens on the old path after the novelty (sampled 0.94 at the injection,
     # training return up to 0.96 < the old path's 0.97) finds no shortcut: the injection evaluation's greedy
-    # episodes (0.97) are the old path's best, and the bar; the same run with sampled evaluations only would count
+    # episodes (0.97) are the old path's best, and the bar; the same run with sampled evaluations only would count.
+    # old_path_return is that best reading itself (it used to be the sampled 0.94 beside a bar of the best)
     sampled = [(19, "post", "stochastic", [0.94, 0.94])]
     sharpen = make_table([0.94] * 20, [0.94] * 10 + [0.96] * 20, update_every=20,
                          evals=sampled + [(19, "post", "deterministic", [OLD, OLD])])
-    got = M.shortcut_discovery(sharpen, eval_mode="stochastic", no_adapt="eval")
-    assert got["old_path_return"] == pytest.approx(0.94) and got["shortcut_discovered"] is False
+    got = M.shortcut_discovery(sharpen, eval_mode="stochastic")
+    assert got["old_path_return"] == pytest.approx(OLD) and got["shortcut_discovered"] is False
     only_sampled = make_table([0.94] * 20, [0.94] * 10 + [0.96] * 20, update_every=20, evals=sampled)
-    assert M.shortcut_discovery(only_sampled, eval_mode="stochastic", no_adapt="eval")["shortcut_discovered"]
+    assert M.shortcut_discovery(only_sampled, eval_mode="stochastic")["shortcut_discovered"]
     # ... while a real shortcut (0.9925) clears the greedy old path too
     found = make_table([0.94] * 20, [0.94] * 10 + [NEW] * 20, update_every=20,
                        evals=sampled + [(19, "post", "deterministic", [OLD, OLD])])
-    assert M.shortcut_discovery(found, eval_mode="stochastic", no_adapt="eval")["shortcut_discovered"] is True
+    assert M.shortcut_discovery(found, eval_mode="stochastic")["shortcut_discovered"] is True
     # a run that never learned the source "discovers" anything: why stats reads it on source-converged runs
     naive = make_table([0.0] * 20, [0.0] * 10 + [NEW] * 20, update_every=20)
     assert M.shortcut_discovery(naive)["shortcut_discovered"] is True
@@ -529,6 +530,42 @@ def test_shortcut_discovery_hand_computed():
     short = M.shortcut_discovery(shortcut_run([NEW] * 5))
     assert short["shortcut_discovered"] is None and math.isnan(short["target_asymptote"])
     assert M.shortcut_discovery(make_table(PRE, []))["shortcut_discovered"] is None
+
+
+def lavaproof_ppo_seed1_like():
+    """LavaProof PPO seed 1 of the shipped exploration study, in miniature: the old policy's greedy evaluation at
+    the injection scores the old path's 0.97, its sampled training episodes before the first post-novelty update
+    about 0.956, and it ends on the old path (every late episode exactly 0.97): it found no shortcut."""
+    return make_table([0.97] * 20, [0.9565] * 10 + [0.97] * 20, update_every=20,
+                      evals=[(19, "post", "deterministic", [0.97] * 5),
+                             (19, "post", "stochastic", [0.955, 0.9625, 0.965, 0.965, 0.955])])
+
+
+def test_old_path_return_is_the_best_reading_of_the_old_policy():
+    t = lavaproof_ppo_seed1_like()
+    # the evaluation at the injection, best over its modes (greedy 0.97 above sampled 0.9605)
+    assert M.old_path_return(t) == pytest.approx(0.97)
+    # no evaluation at the injection: the first 10 frozen training episodes
+    assert M.old_path_return(shortcut_run([0.5] * 5 + [OLD] * 25)) == pytest.approx((5 * 0.5 + 5 * OLD) / 10)
+    # an evaluation after post-novelty updates is an adapted policy's: the frozen training episodes instead
+    late = make_table([OLD] * 20, [0.9] * 10 + [OLD] * 20, update_every=5, evals=[(25, "post", "deterministic", [1.0])])
+    assert math.isnan(M.old_path_return(late))  # and only 4 frozen training episodes: too few to read
+    assert M.old_path_return(late, max_episodes=4) == pytest.approx(0.9)
+    assert math.isnan(M.old_path_return(make_table(PRE, [])))  # no target phase
+
+
+def test_a_run_that_stays_on_the_old_path_finds_no_shortcut_whoever_asks():
+    # LavaProof PPO seed 1 counted as a discovery when notebook 02 asked with no_adapt="train": its sampled
+    # training episodes (0.9565) put the bar at 0.966, below the old path's own 0.97 that it then sharpened onto
+    t = lavaproof_ppo_seed1_like()
+    got = M.shortcut_discovery(t)
+    assert got["old_path_return"] == pytest.approx(0.97)
+    assert got["shortcut_discovered"] is False and math.isnan(got["steps_to_shortcut"])
+    assert M.run_summary(t, eval_mode="stochastic")["shortcut_discovered"] is False
+    assert M.run_summary(t, eval_mode="stochastic", no_adapt="train")["shortcut_discovered"] is False
+    # ... and no caller can choose a lower reading of the old path
+    with pytest.raises(TypeError, match="no_adapt"):
+        M.shortcut_discovery(t, no_adapt="train")
 
 
 def test_adaptive_frequency_leaves_out_old_solutions_that_already_converge(run):
@@ -562,9 +599,13 @@ def test_run_summary_reads_the_old_solution_from_the_injection_evaluation_for_ag
     t = make_table([OLD] * 20, [OLD] * 10 + [NEW] * 20, update_every=1,
                    evals=[(19, "post", "stochastic", [OLD, OLD])])
     default = M.run_summary(t, eval_mode="stochastic")
-    assert math.isnan(default["no_adaptation_performance"]) and default["shortcut_discovered"] is None
+    assert math.isnan(default["no_adaptation_performance"])
     # and the efficiency is "defined": the time the trailing window takes to fill, not an adaptation
     assert default["old_solution_meets_threshold"] is None and default["adaptive_efficiency"] == 100
+    # shortcut discovery has one reading of the old path whatever no_adapt says (metrics.old_path_return): the
+    # evaluation at the injection, where there is one, so the default already finds the shortcut
+    assert default["old_path_return"] == pytest.approx(OLD)
+    assert default["shortcut_discovered"] is True and default["steps_to_shortcut"] == 150
     s = M.run_summary(t, eval_mode="stochastic", no_adapt="eval")
     assert s["no_adaptation_performance"] == pytest.approx(OLD)
     assert s["shortcut_discovered"] is True and s["steps_to_shortcut"] == 150

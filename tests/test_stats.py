@@ -305,6 +305,48 @@ def test_probability_of_improvement_over_conditions_on_the_first_task():
                                              reps=REPS)["estimate"].iloc[0] == pytest.approx(2 / 3)
 
 
+def test_probability_of_improvement_over_with_the_score_interval():
+    # the ledgers read Newcombe's score interval (trustworthy from 5 runs per side; the bootstrap from 20), and
+    # every row names the interval it carries so that the verdict rule knows its minimum n
+    per_run = poi_table()
+    boot = S.probability_of_improvement_over(per_run, reps=REPS).iloc[0]
+    score = S.probability_of_improvement_over(per_run, interval="score").iloc[0]
+    assert boot["interval"] == "poi_bootstrap" and score["interval"] == "poi_score"
+    assert score["estimate"] == boot["estimate"] and (score["n_x"], score["n_y"]) == (5, 3)
+    direct = S.poi_score_interval(np.full(5, 0.65), np.array([0.5, 0.6, 0.7]))
+    assert (score["ci_low"], score["ci_high"]) == (direct["ci_low"], direct["ci_high"])
+    with pytest.raises(ValueError, match="interval must be one of"):
+        S.probability_of_improvement_over(per_run, interval="exact")
+
+
+def test_rate_difference_is_newcombes_interval_over_outcomes():
+    d = S.rate_difference([True, False, None, True], [False, False, False])
+    assert (d["successes_x"], d["n_x"], d["successes_y"], d["n_y"]) == (2, 3, 0, 3)
+    ref = S.newcombe_difference(2, 3, 0, 3)
+    assert d["estimate"] == pytest.approx(2 / 3) and (d["ci_low"], d["ci_high"]) == (ref["ci_low"], ref["ci_high"])
+    assert d["interval"] == "newcombe"
+    empty = S.rate_difference([], [True])
+    assert np.isnan(empty["estimate"]) and (empty["n_x"], empty["n_y"]) == (0, 1)
+    with pytest.raises(ValueError, match="booleans"):
+        S.rate_difference([0.5], [True])
+
+
+def test_range_difference_takes_the_same_methods_on_every_task():
+    first = {"barrier": {"a": [0.1, 0.2, 0.3], "b": [0.8, 0.9, 1.0]}}
+    second = {"delta": {"a": [0.5, 0.5, 0.6], "b": [0.6, 0.7, 0.7]}}
+    got = S.range_difference(first, second, reps=REPS)
+    # the IQM of 3 runs trims none of them (int(0.25 * 3) = 0), so it is their mean: ranges 0.9 - 0.2 = 0.7 and
+    # 2/3 - 8/15 = 2/15
+    assert got["estimate"] == pytest.approx(0.7 - 2 / 15) and got["n_runs"] == 3 and got["methods"] == ["a", "b"]
+    assert got["ci_low"] <= got["estimate"] <= got["ci_high"] and got["interval"] == "iqm_bootstrap"
+    assert S.range_difference(first, second, reps=REPS) == got  # seeded
+    # a range over more methods is wider by itself: a task with another set of methods is refused
+    with pytest.raises(ValueError, match="same methods"):
+        S.range_difference(first, {"delta": {**second["delta"], "c": [0.0, 0.0, 0.0]}}, reps=REPS)
+    with pytest.raises(ValueError, match="two methods"):
+        S.range_difference({"t": {"a": [1.0]}}, {"u": {"a": [1.0]}}, reps=REPS)
+
+
 def test_probability_of_improvement_over_bad_input():
     per_run = poi_table()
     with pytest.raises(ValueError, match="no convergence filter for 'resilience'"):
@@ -378,6 +420,7 @@ def test_adaptive_frequency_from_per_run_table():
     # DoorKeyChange: the seed-3 run (old solution passes, target unknown) is left out: 2 of 3 adapted
     dk = got.loc["DoorKeyChange"]
     assert (dk["n_runs"], dk["estimate"]) == (3, pytest.approx(2 / 3)) and dk["ci_low"] < 2 / 3 < dk["ci_high"]
+    assert dk["successes"] == 2 and lp["successes"] == 0  # the count a ledger states ("2 of 3")
     measured = S.adaptive_frequency(per_run[per_run["novelty"] == "LavaProof"], old_solution="measure")
     assert measured["estimate"].iloc[0] == 1.0 and measured["n_runs"].iloc[0] == 3
     with pytest.raises(ValueError, match="'converged_target' must be boolean"):

@@ -13,8 +13,9 @@ the fewest a phase of any run of the task has), and "converged" meaning 90% of t
 task's *reference* runs, so that the bar does not move with the agent being graded (where no reference run
 exists, 90% of the task's best possible return: 1 on NovGrid, 1000 on dm_control). Aggregates are IQMs with stratified-bootstrap 95% CIs (:mod:`otta_lib.stats`)
 over the runs the thesis's filter keeps (Tr-AUC: runs that converged on the first task; adaptive efficiency: on
-both); comparisons are probabilities of improvement over PPO, and the verdict on "the agent adapts better than
-PPO" is :func:`otta_lib.verdicts.verdict`'s, read from that CI.
+both); comparisons are probabilities of improvement over PPO with Newcombe's score interval
+(:func:`otta_lib.stats.poi_score_interval`, trustworthy from 5 runs per side), and the verdict on "the agent
+adapts better than PPO" is :func:`otta_lib.verdicts.verdict`'s, read from that CI.
 """
 
 from __future__ import annotations
@@ -267,12 +268,15 @@ def metric_table(card: Card, runs: pd.DataFrame, reps: int) -> pd.DataFrame:
 
 
 def _poi_runs(x, y, reps: int) -> dict:
-    """P(X > Y) over two sets of per-run scores; with no run on a side there is nothing to compare."""
+    """P(X > Y) over two sets of per-run scores, with Newcombe's score interval (:func:`otta_lib.stats.
+    poi_score_interval`: the percentile bootstrap holds only from 20 runs per side, the score interval from 5,
+    by :mod:`otta_lib.coverage`); with no run on a side there is nothing to compare. ``reps`` is unused (kept
+    for the callers' signature)."""
     x, y = (np.asarray(v, dtype=float) for v in (x, y))
     x, y = x[~np.isnan(x)], y[~np.isnan(y)]
     if min(len(x), len(y)) == 0:
-        return dict(estimate=math.nan, ci_low=math.nan, ci_high=math.nan, n_x=len(x), n_y=len(y))
-    return stats.probability_of_improvement(x[:, None], y[:, None], reps=reps, seed=0)
+        return dict(estimate=math.nan, ci_low=math.nan, ci_high=math.nan, n_x=len(x), n_y=len(y), interval="poi_score")
+    return {**stats.poi_score_interval(x, y), "interval": "poi_score"}
 
 
 def comparison_measure(t: TaskRuns) -> tuple[str, str]:
@@ -330,7 +334,8 @@ def verdict_table(card: Card, runs: pd.DataFrame, poi: pd.DataFrame) -> pd.DataF
         r = mine.iloc[0] if len(mine) else {"estimate": math.nan, "ci_low": math.nan, "ci_high": math.nan,
                                             "n_x": len(t.agent), "n_y": 0}
         row = claim.check({k: r[k] for k in ("estimate", "ci_low", "ci_high")} |
-                          {"n_x": int(r["n_x"]), "n_y": int(r["n_y"])}, untestable=untestable(t, runs))
+                          {"n_x": int(r["n_x"]), "n_y": int(r["n_y"])}, statistic="poi_score",
+                          untestable=untestable(t, runs))
         rows.append(row)
     table = verdicts.ledger(rows).drop(columns=["thesis"]).rename(columns={"reference": "references from"})
     table.insert(table.columns.get_loc("verdict") + 1, "reading", table["verdict"].map(READING))
