@@ -125,7 +125,6 @@ def test_unvisited_and_badly_predicted_steps_are_drawn_more_often_in_a_run():
 # ------------------------------------------------------------------------------------------------ the agent
 def test_dreamerv3_cr_runs_through_the_runner_and_resumes_identically(tmp_path):
     from otta_lib.agents import get_family
-    from otta_lib.experiments import runner
     from otta_lib.experiments.presets import sweep
 
     spec = next(s for s in sweep("worldcloner", "smoke") if s.agent == "dreamerv2" and s.novelty == "LavaProof")
@@ -135,18 +134,24 @@ def test_dreamerv3_cr_runs_through_the_runner_and_resumes_identically(tmp_path):
     built = get_family(spec.agent).build(spec, config)
     assert isinstance(built.agent.replay.selector, CuriousReplaySelector)
     built.close()
+    assert_resumes_identically(spec, tmp_path)
+
+
+def assert_resumes_identically(spec, tmp_path):
+    """``spec``'s run, killed after its first checkpoint and resumed, gives the uninterrupted run's table (the
+    selector's state is in the checkpoint)."""
+    import pandas as pd
+
+    from otta_lib.agents import base
+    from otta_lib.experiments import runner
+
     straight = runner.train(spec, progress=False)
     assert straight["world_model_updates"].max() > 0
-    # killed after its first checkpoint and resumed: the same table (the selector's state is in the checkpoint)
-    from otta_lib.agents import base
-
-    checkpoint = base.Checkpoint(tmp_path / "cr.ckpt", 500)
+    checkpoint = base.Checkpoint(tmp_path / "run.ckpt", 500)
     with pytest.raises(KeyboardInterrupt):
         _train_until(spec, checkpoint, kill_at=900)
     resumed = runner.train(spec, progress=False, checkpoint=checkpoint)
     columns = [c for c in straight.columns if c != "wall_s"]
-    import pandas as pd
-
     pd.testing.assert_frame_equal(resumed[columns], straight[columns], check_exact=True)
 
 

@@ -6,20 +6,18 @@ write-back, no Huber loss, no 80/20 mix) fails a test here if it comes back."""
 from dataclasses import replace
 
 import numpy as np
-import pandas as pd
 import pytest
 import torch
 
-from otta_lib.agents import base, get_family
+from otta_lib.agents import get_family
 from otta_lib.agents.dreamer import DreamerAgent, DreamerConfig
 from otta_lib.agents.dreamer.behaviour import ImaginedBatch
 from otta_lib.agents.dreamer.curious_replay import CuriousReplaySelector
 from otta_lib.agents.dreamer.dops import DOPSSelector, DOPSSplit, trajectory_td_error
 from otta_lib.agents.dreamer.replay import UniformSelector
-from otta_lib.experiments import runner
 from otta_lib.experiments.presets import sweep
 
-from test_curious_replay import _train_until
+from test_curious_replay import assert_resumes_identically
 from test_dreamer_toys import Chain, FakeRecorder, one_thread, vec  # noqa: F401
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -128,12 +126,4 @@ def test_the_huber_critic_loss_is_eq_5_2_against_hand_values():
 
 
 def test_dops_runs_through_the_runner_and_resumes_identically(tmp_path):
-    spec = _spec()
-    straight = runner.train(spec, progress=False)
-    assert straight["world_model_updates"].max() > 0
-    checkpoint = base.Checkpoint(tmp_path / "dops.ckpt", 500)
-    with pytest.raises(KeyboardInterrupt):
-        _train_until(spec, checkpoint, kill_at=900)
-    resumed = runner.train(spec, progress=False, checkpoint=checkpoint)
-    columns = [c for c in straight.columns if c != "wall_s"]
-    pd.testing.assert_frame_equal(resumed[columns], straight[columns], check_exact=True)
+    assert_resumes_identically(_spec(), tmp_path)
