@@ -72,6 +72,8 @@ class RSSM(nn.Module):
         """(h, z) where ``keep`` (N, 1) is 1, the initial state where it is 0 (an episode's first step)."""
         if not self.learned_initial:
             return h * keep, z * keep
+        if not torch.is_grad_enabled() and bool((keep != 0).all()):
+            return h, z   # acting, no episode starts: h·1 + h0·0 is h, without a prior pass per env step
         h0, z0 = self.initial(h.shape[0])
         return h * keep + h0 * (1.0 - keep), z * keep + z0 * (1.0 - keep)
 
