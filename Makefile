@@ -31,10 +31,12 @@ $(CHROMIUM):
 # NBVAL_CHECK_OUTPUT are compared with their committed outputs), split over $(TEST_WORKERS) pytest-xdist workers by
 # the groups conftest.py gives (TEST_WORKERS=0 runs it in one process). The environment and Chromium need nothing
 # of each other (pip downloads from PyPI, apt from Debian), so a fresh machine builds them side by side.
+# A kernel's start imports ipykernel, numpy and matplotlib uncompiled on a fresh --no-compile venv beside the other
+# worker: nbval's default 60 s startup timeout failed CI once (report_card, 'Kernel didn't respond in 60 seconds').
 test:
 	$(MAKE) --no-print-directory -j2 $(STAMP) $(CHROMIUM)
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder --nbval-lax -p no:cacheprovider \
-		tests notebooks
+		--nbval-kernel-startup-timeout 300 tests notebooks
 
 # Regenerate every chapter at $(SCALE) from data/runs/, training only the runs that are missing.
 reproduce: $(STAMP)
