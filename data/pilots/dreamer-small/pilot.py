@@ -39,6 +39,9 @@ CANDIDATES = {
     "lr10-r16": dict(RATES_X10, train_ratio=16.0),
     "lr3-r32": dict(wm_lr=3e-4, actor_lr=1e-4, critic_lr=1e-4, train_ratio=32.0),
     "paper-r8": dict(),   # the preset as it was: the paper's rates at ratio 8 (the reference failure)
+    # cartpole balance is still rising at 120k on lr10-r32 (2 of 2 seeds): does twice the replay per env step buy
+    # the env steps back, at about twice the CPU per env step?
+    "lr10-r64": dict(RATES_X10, train_ratio=64.0),
 }
 
 # task -> (chapter sweep, novelty, env budget in env steps, window in episodes). PPO's median steps to the bar
@@ -66,6 +69,11 @@ QUEUES = {
 # A second worker on the other core: the first candidate's seeds 1 and 2 from the far end, so the two meet rather
 # than collide (each also skips a run another live worker has claimed).
 QUEUES["main-backward"] = QUEUES["main"][:9][::-1]
+# One worker beside the test suite (session of 2026-12-24): the starting candidate's cheap and DoorKey seeds first
+# (cartpole's third seed at ratio 32 adds little beside 2 of 2 misses), then the ratio-64 cartpole question.
+QUEUES["grid-first"] = ([("lr10-r32", "lava", 2), ("lr10-r32", "doorkey", 1), ("lr10-r32", "doorkey", 2),
+                         ("lr10-r32", "lava", 3), ("lr10-r32", "lava", 4), ("lr10-r64", "cartpole", 0)]
+                        + QUEUES["main"])
 
 
 class Converged(Exception):
