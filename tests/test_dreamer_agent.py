@@ -362,3 +362,25 @@ def test_v3_learns_its_initial_state_and_v2_starts_from_zeros():
 def test_unknown_initial_state_or_continue_is_refused_by_name(field, value):
     with pytest.raises(ValueError, match=f"{field} = '{value}' is not allowed"):
         DreamerConfig.v3("smoke", **{field: value})
+
+
+def _corridor_curve(config, steps=5000, seed=0):
+    recorder = FakeRecorder()
+    DreamerAgent(vec(lambda: Corridor(9, 20)), config, seed).learn(steps, recorder)
+    last = recorder.episodes[-20:]
+    return np.mean([r for _, _, r, _, _ in last]), np.mean([n for _, _, _, n, _ in last])
+
+
+def test_small_preset_learns_a_corridor_in_5k_steps_where_the_papers_rates_at_ratio_8_do_not(one_thread):
+    """Issue 33's preset over a whole run (its learning curve, not a component): ``v3("small")`` -- learning
+    rates x10 and train ratio 32 -- walks a 9-cell corridor (shortest path 8 steps; a random walk reaches the end
+    within 20 steps in ~20% of episodes) on every one of its last 20 episodes after 5k env steps (~50 CPU-s;
+    seeds 0 and 1 both by ~4.2k). The paper's rates at ratio 8, the preset before the pilot, do not (0.25)."""
+    from otta_lib.agents.dreamer.config import V3_SMALL
+
+    success, length = _corridor_curve(DreamerConfig.v3("small"))
+    assert success >= 0.95 and length <= 10.0, (success, length)
+    paper = DreamerConfig.v3("small", wm_lr=1e-4, actor_lr=3e-5, critic_lr=3e-5, train_ratio=8.0)
+    assert paper != DreamerConfig.v3("small") and set(V3_SMALL) == {"wm_lr", "actor_lr", "critic_lr", "train_ratio"}
+    success, _ = _corridor_curve(paper)
+    assert success < 0.6, success

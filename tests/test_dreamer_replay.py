@@ -174,7 +174,7 @@ def test_v2_small_on_novgrid_takes_the_piloted_rates_and_discount_and_nothing_el
     assert (small.wm_lr, small.actor_lr, small.critic_lr) == pytest.approx(
         tuple(10 * getattr(paper, f) for f in ("wm_lr", "actor_lr", "critic_lr")))   # V2's Atari rates x10
     assert small.gamma == 0.95 and paper.gamma == 0.999
-    assert small.train_ratio == 4.0 and DreamerConfig.v3("small").train_ratio == 8.0  # V2's own, from its pilot
+    assert small.train_ratio == 4.0 and DreamerConfig.v3("small").train_ratio == 32.0  # each its own pilot's
     assert {f: getattr(small, f) for f in V2_SMALL_ATARI} == V2_SMALL_ATARI
     # the rest of V2's algorithm is the paper preset's; only the sizes and the schedule differ
     schedule = ("size", "batch_size", "seq_len", "horizon", "train_ratio", "prefill", "capacity")
@@ -191,6 +191,13 @@ def test_corridor_toy_has_vector_and_pixel_forms():
                         DreamerConfig.v3("smoke")) == "pixels"
 
 
-def test_default_config_is_v3_small():
-    assert DreamerConfig() == DreamerConfig.v3("small")
-    assert DreamerConfig.v3("small").updates_per_env_step() == pytest.approx(8.0 / (16 * 32))
+def test_v3_small_is_the_defaults_with_the_piloted_rates_and_ratio_and_nothing_else():
+    from otta_lib.agents.dreamer.config import V3_SMALL
+
+    small, default = DreamerConfig.v3("small"), DreamerConfig()
+    assert default.with_(**V3_SMALL) == small
+    assert (default.wm_lr, default.actor_lr, default.critic_lr, default.train_ratio) == (1e-4, 3e-5, 3e-5, 8.0)
+    assert (small.wm_lr, small.actor_lr, small.critic_lr) == pytest.approx((1e-3, 3e-4, 3e-4))  # the paper's x10
+    assert small.updates_per_env_step() == pytest.approx(32.0 / (16 * 32))
+    # the paper-sized presets keep the paper's rates
+    assert (DreamerConfig.v3("xs").wm_lr, DreamerConfig.v3("paper").actor_lr) == (1e-4, 3e-5)

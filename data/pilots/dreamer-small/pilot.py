@@ -38,7 +38,9 @@ CANDIDATES = {
     "lr10-r32": dict(RATES_X10, train_ratio=32.0),
     "lr10-r16": dict(RATES_X10, train_ratio=16.0),
     "lr3-r32": dict(wm_lr=3e-4, actor_lr=1e-4, critic_lr=1e-4, train_ratio=32.0),
-    "paper-r8": dict(),   # the preset as it was: the paper's rates at ratio 8 (the reference failure)
+    # the preset as it was: the paper's rates at ratio 8 (the reference failure); explicit since v3("small")
+    # took lr10-r32's values
+    "paper-r8": dict(wm_lr=1e-4, actor_lr=3e-5, critic_lr=3e-5, train_ratio=8.0),
     # cartpole balance is still rising at 120k on lr10-r32 (2 of 2 seeds): does twice the replay per env step buy
     # the env steps back, at about twice the CPU per env step?
     "lr10-r64": dict(RATES_X10, train_ratio=64.0),

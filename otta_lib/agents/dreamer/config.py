@@ -78,6 +78,25 @@ SMOKE_SCHEDULE = dict(batch_size=8, seq_len=16, horizon=8, train_ratio=32.0, pre
 #: ``small``: the model and train ratio that fit an 800k-step chapter-6 run in under an hour on one core.
 SMALL_SCHEDULE = dict(batch_size=16, seq_len=32, horizon=15, train_ratio=8.0, prefill=2_000, capacity=200_000)
 
+#: DreamerV3 ``small``'s two deviations from the paper, on top of :data:`SMALL_SCHEDULE` (issue 33's seeded pilot,
+#: data/pilots/dreamer-small/, candidate ``lr10-r32``):
+#:
+#: - learning rates x10 (world model 1e-3, actor and critic 3e-4; the paper's 1e-4 / 3e-5 / 3e-5): they are tuned
+#:   for the 1e5-1e6+ updates of the paper's runs, where a small run makes ~1e4. With the paper's rates at ratio 8
+#:   DoorKey-5x5 stayed random for 100k env steps (success 3.7%, policy entropy 1.931 of the uniform 1.95, largest
+#:   critic value 0.0) and LavaShortcutMaze-6x6 reached 0.01 after 200k.
+#: - train ratio 32, not 8: four times the replayed steps per env step; a small run is sample-starved, not
+#:   compute-starved, at 8 (1,453 updates in 100k steps).
+#:
+#: What the pilot measured at this setting (seed-for-seed the PPO runs' seeds; bar = 95% of PPO's converged return;
+#: goal = half of PPO's median env steps to the bar): LavaShortcutMaze-6x6 reached the bar at 15.5k and 13.9k env
+#: steps (2 of 2 seeds; goal 21k), DoorKey-6x6 at 106k (1 of 1; goal 179k), both at ~30 CPU-min per 100k env
+#: steps under load; dm_control cartpole balance did NOT reach it in 120k on 2 of 2 seeds (returns 544 and 571 at
+#: 100-120k and rising; goal 82k; ~42 CPU-min per 100k). So on the grids the preset meets the step goal on every
+#: seed run so far and sits at the CPU goal's edge; on cartpole it misses both. The pilot's table
+#: (data/pilots/dreamer-small/table.csv) is the current count; fewer than the issue's 5 seeds per task so far.
+V3_SMALL = dict(wm_lr=1e-3, actor_lr=3e-4, critic_lr=3e-4, train_ratio=32.0)
+
 #: DreamerV2 ``small`` on NovGrid (its Atari column, discrete actions): V2's learning rates x10 and γ = 0.95.
 #: Pilot on LavaProof's source task (LavaShortcutMaze-6x6), seed 0, train ratio 8, 200k env steps (~3.1k actor
 #: updates; data/pilots/dreamer-lavaproof-source/lr_gamma.py): with V2's Atari rates (2e-4 / 4e-5 / 1e-4) and
@@ -134,7 +153,9 @@ SMALL_TIMING = (
 
 @dataclass(frozen=True)
 class DreamerConfig:
-    """Every Dreamer hyper-parameter. Build it with :meth:`v3` or :meth:`v2`; the defaults are V3 ``small``.
+    """Every Dreamer hyper-parameter. Build it with :meth:`v3` or :meth:`v2`; the defaults are V3's published
+    algorithm and rates at the ``small`` size and schedule (ratio 8), i.e. ``v3("small")`` without
+    :data:`V3_SMALL`'s two piloted deviations.
 
     Loss weights follow V3 eq. 5 (β_pred 1, β_dyn 0.5, β_rep 0.1). For V2, KL balancing with α and scale β
     (V2 eq. 2) is the same code with ``kl_dyn = αβ`` and ``kl_rep = (1-α)β``.
@@ -256,10 +277,11 @@ class DreamerConfig:
 
         ``paper``: size XL of Table B.1 (the paper's default model, 200M parameters), batch 16×64, H = 15,
         train ratio 512 (the paper's DMC-proprio ratio), replay 1e6 steps. ``small`` is sized by the pilot in
-        :data:`SMALL_TIMING`. ``smoke`` is tiny. ``xs``..``xl`` are Table B.1 with the paper's batch 16×64.
+        :data:`SMALL_TIMING` and takes :data:`V3_SMALL` (learning rates x10, train ratio 32) from issue 33's
+        learning pilot. ``smoke`` is tiny. ``xs``..``xl`` are Table B.1 with the paper's batch 16×64.
         """
         base = {"smoke": dict(size=SMOKE_SIZE, **SMOKE_SCHEDULE),
-                "small": dict(size=SMALL_SIZE, **SMALL_SCHEDULE),
+                "small": dict(size=SMALL_SIZE, **{**SMALL_SCHEDULE, **V3_SMALL}),
                 "paper": dict(size=V3_SIZES["xl"], batch_size=16, seq_len=64, horizon=15, train_ratio=512.0,
                               prefill=5_000, capacity=1_000_000)}
         if size in V3_SIZES:
