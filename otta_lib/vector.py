@@ -163,6 +163,17 @@ def _define_sb3_wrapper() -> type:
             """The phase of the most recently started episode (0 until the first injection point is reached)."""
             return self._book.clock.phase
 
+        # VecEnv.__init__ gives every wrapper a list of empty reset infos of its own, which would hide the wrapped
+        # env's (SB3 keeps each sub-env's latest reset info there, beside the auto-reset observation): a Dreamer
+        # storing ``info["concepts"]`` would find no concepts at any reset. Read them through; ignore the assignment.
+        @property
+        def reset_infos(self) -> list[dict]:
+            return self.venv.reset_infos
+
+        @reset_infos.setter
+        def reset_infos(self, _value) -> None:
+            pass
+
         def __getstate__(self):
             # SB3's VecEnvWrapper keeps ``inspect.getmembers`` of its class, which cannot be pickled; a resumable
             # agent's checkpoint pickles its training env mid-episode, so leave it out and rebuild it on load.
@@ -203,8 +214,11 @@ def _define_sb3_wrapper() -> type:
                     if phase != self._current[i]:
                         # The reset inside step started the old phase: start the episode again in the new one.
                         self._set_next(i, phase)
-                        new_obs, _ = self.venv.env_method("reset", indices=[int(i)])[0]
+                        new_obs, new_info = self.venv.env_method("reset", indices=[int(i)])[0]
                         _set_obs(obs, int(i), new_obs)
+                        reset_infos = list(self.venv.reset_infos)   # SubprocVecEnv keeps a tuple
+                        reset_infos[int(i)] = new_info
+                        self.venv.reset_infos = reset_infos
             return obs, rewards, dones, infos
 
     SB3VecNoveltyInjection.__module__ = __name__

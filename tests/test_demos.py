@@ -3,6 +3,7 @@
 import pytest
 
 from otta_lib.novgrid import NOVELTIES
+from otta_lib.novgrid.concepts import SCENE_NOVELTIES  # chapter 7's scenes: demonstrated in tests/test_concepts.py
 from otta_lib.novgrid.demos import demonstrate, demonstrate_all
 
 EXPECTED = {  # (check) -> (pre, post)
@@ -30,7 +31,7 @@ EXPECTED = {  # (check) -> (pre, post)
 
 def test_every_novelty_has_a_demonstration_with_the_expected_outcome():
     table = demonstrate_all()
-    assert set(table["novelty"]) == set(NOVELTIES)
+    assert set(table["novelty"]) == set(NOVELTIES) - set(SCENE_NOVELTIES)
     for row in table.itertuples():
         if row.novelty == "TransitionDeterminism":
             assert row.pre == 0.0 and 0.17 <= row.post <= 0.23

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 
 import gymnasium as gym
 
+from otta_lib.novgrid import concepts as _concepts
 from otta_lib.novgrid.catalogue import NOVELTIES, get_novelty
 from otta_lib.novgrid.envs import BASE_ENVS, make_base_env
 from otta_lib.novgrid.injection import NoveltyInjection
@@ -29,6 +30,12 @@ _SIZES = {"DoorKey": (5, 6, 8), "TwoKeyDoorKey": (6, 8), "TwoKeyDoorKeyEither": 
           "LavaShortcutMaze": (6, 8), "LavaMaze": (7, 9), "SimpleCrossing": (7, 9), "Empty": (5, 8)}
 # Pairings used by later chapters beyond each novelty's default env.
 _EXTRA_PAIRINGS = (("LavaProof", "LavaMaze"), ("LavaHurts", "LavaMaze"), ("LavaNotSafe", "LavaShortcutMaze"))
+
+# Chapter 7's concept-labelled scene families (otta_lib.novgrid.concepts) join the novelty catalogue and the base
+# envs here, so that a RunSpec, the registered ids and every per-id test see them like any other pairing.
+NOVELTIES.update(_concepts.SCENE_NOVELTIES)
+BASE_ENVS.update(_concepts.SCENE_ENVS)
+_SIZES.update(_concepts.SCENE_SIZES)
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,7 @@ diagnostics (:data:`~.agent.DIAGNOSTICS`: ``critic_value``, ``policy_entropy``, 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, fields
 from typing import Callable
 
@@ -39,17 +40,24 @@ def no_seams(spec, config, options) -> dict:
     return {}
 
 
+def no_wrappers(spec, options) -> tuple:
+    """No env wrappers beyond the observation's."""
+    return ()
+
+
 @dataclass(frozen=True)
 class Variant:
     """One agent of the family: its Dreamer ``version``, its own ``options`` (name -> default, set through
     ``agent_kwargs``), ``seams(spec, config, options) -> dict`` of :class:`~.agent.DreamerAgent` keyword
-    arguments (``selector``, ``bottleneck``, ``behaviour_split``, ``info_fields``) and the DreamerConfig fields it
-    sets by default (``defaults``)."""
+    arguments (``selector``, ``bottleneck``, ``behaviour_split``, ``info_fields``), the DreamerConfig fields it
+    sets by default (``defaults``) and ``wrappers(spec, options) -> tuple`` of env wrappers it needs besides the
+    observation's (chapter 7's concept labels), applied outside them."""
 
     version: str
     seams: Callable[..., dict] = no_seams
     options: dict = field(default_factory=dict)
     defaults: dict = field(default_factory=dict)   # DreamerConfig fields this variant sets (agent_kwargs override)
+    wrappers: Callable[..., tuple] = no_wrappers
 
 
 def curious_replay_seams(spec, config, options) -> dict:
@@ -87,6 +95,17 @@ VARIANTS: dict[str, Variant] = {
     "dops": Variant("v3", dops_seams, options={**_CR_OPTIONS, "dops_uniform": 0.2, "dops_overlap": 0.5},
                     defaults={"critic_loss": "huber"}),
 }
+
+
+def _cbwm_variants() -> dict[str, Variant]:
+    """Chapter 7's BWM, BWM+O and CBWM (otta_lib.agents.cbwm): DreamerV3 with the CEM bottleneck."""
+    from otta_lib.agents.cbwm import seams as cbwm
+
+    return {name: Variant("v3", functools.partial(cbwm.seams, variant=name), options=dict(cbwm.OPTIONS),
+                          wrappers=cbwm.env_wrappers) for name in ("bwm", "bwm-o", "cbwm")}
+
+
+VARIANTS.update(_cbwm_variants())
 
 
 def variant(agent: str) -> Variant:
@@ -135,11 +154,12 @@ def check(spec) -> None:
 
 
 def _wrappers(spec, config: DreamerAgentConfig) -> tuple:
+    extra = variant(spec.agent).wrappers(spec, dict(config.options))
     if config.observation == "vector":
-        return envs.observation_wrappers(spec)
+        return envs.observation_wrappers(spec) + extra
     from minigrid.wrappers import ImgObsWrapper, RGBImgPartialObsWrapper
 
-    return (lambda env: RGBImgPartialObsWrapper(env, tile_size=PIXEL_TILE), ImgObsWrapper)
+    return (lambda env: RGBImgPartialObsWrapper(env, tile_size=PIXEL_TILE), ImgObsWrapper) + extra
 
 
 class RunDreamer:
