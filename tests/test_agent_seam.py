@@ -13,7 +13,10 @@ The dm_control run (continuous actions from float32 networks) differs between CP
 kernels are chosen by vendor and instruction set, so on an AMD EPYC its first episode's return differs from the
 reference's in the 7th significant digit and its last by 3%, while every grid run is identical. Its case therefore holds one
 table per CPU family it was made on (``<case>.parquet``, and ``<case>.<family>.parquet``, each written by the
-runner at bf4bc3c on that family), and the seam must match one of them bit for bit.
+runner at bf4bc3c on that family), and the seam must match one of them bit for bit. DreamerV3's grid case is
+float32 networks too, and on an AMD EPYC its critic diagnostics differ in the 9th decimal (6.66e-9 against
+8.27e-9) from the reference made elsewhere, so it holds an ``AuthenticAMD`` table as well, written at 58c38d8 (before
+the seams) on that CPU; the code after the seams gives that table bit for bit there.
 """
 
 from __future__ import annotations

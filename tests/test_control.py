@@ -47,7 +47,7 @@ def run_episode(env, seed, action_seed=0):
 def test_every_catalogue_novelty_is_registered_once():
     ids = registered_ids()
     assert ids == [f"NovControl/{name}-v0" for name in NOVELTIES]
-    assert len(ids) == 9
+    assert len(ids) == 10
     for env_id in ids:
         assert env_id in gym.registry
     control.register_all()  # a second registration is a no-op, not gymnasium's re-registration warning/error
@@ -69,6 +69,8 @@ def test_novelties_are_declarative_with_ontology():
     assert NOVELTIES["CartpolePoleLengthIncrease"].default_task == "swingup"
     balance = NOVELTIES["CartpoleBalancePoleLengthIncrease"]
     assert (balance.domain, balance.default_task, balance.values) == ("cartpole", "balance", (1.0, 4.0))
+    back = NOVELTIES["CartpoleBalancePoleLengthDecrease"]
+    assert (back.domain, back.default_task, back.values) == ("cartpole", "balance", (4.0, 1.0))
 
 
 # --- gymnasium's checker, before and after injection -----------------------------------------------------------

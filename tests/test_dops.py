@@ -127,3 +127,32 @@ def test_the_huber_critic_loss_is_eq_5_2_against_hand_values():
 
 def test_dops_runs_through_the_runner_and_resumes_identically(tmp_path):
     assert_resumes_identically(_spec(), tmp_path)
+
+
+def test_the_dops_study_runs_the_three_replay_schemes_on_identical_tasks_at_every_scale():
+    from otta_lib.experiments.presets import DOPS_AGENTS
+
+    for scale in ("smoke", "small", "paper"):
+        specs = sweep("dops", scale)
+        by_task = {}
+        for spec in specs:
+            by_task.setdefault((spec.novelty, spec.seed), []).append(spec)
+        for (novelty, seed), group in by_task.items():
+            assert tuple(s.agent for s in group) == DOPS_AGENTS, (scale, novelty, seed)
+            others = [{k: v for k, v in s.as_dict().items() if k != "agent"} for s in group]
+            assert all(o == others[0] for o in others)                          # nothing but the agent differs
+            assert all(s.agent_kwargs == {"preset": scale} for s in group)
+        assert len({seed for _, seed in by_task}) >= (1 if scale == "smoke" else 5)
+    # both directions of a physics novelty at smoke, the thesis's four RWRL and two NovGrid novelties at paper
+    assert {"CartpoleBalancePoleLengthIncrease", "CartpoleBalancePoleLengthDecrease", "DoorKeyChange"} == {
+        s.novelty for s in sweep("dops", "smoke")}
+    assert {s.novelty for s in sweep("dops", "paper")} == {
+        "WalkerThighIncrease", "WalkerThighDecrease", "QuadrupedTorsoDensityIncrease",
+        "QuadrupedTorsoDensityDecrease", "DoorKeyChange", "CrossingBarrier"}
+
+
+def test_dops_runs_a_dm_control_novelty_through_the_runner_and_resumes_identically(tmp_path):
+    """Continuous actions, 1,000-step episodes, the pole lengthened at the injection: the selector's sum trees,
+    visit counts and the split's priorities survive a checkpoint there too."""
+    spec = next(s for s in sweep("dops", "smoke") if s.agent == "dops" and s.novelty.startswith("CartpoleBalance"))
+    assert_resumes_identically(spec, tmp_path)

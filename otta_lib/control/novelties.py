@@ -192,6 +192,8 @@ NOVELTIES: dict[str, PhysicsNovelty] = {
         # pole, so 1 -> 2 is no novelty for it (3 m: 760-900); on a 4 m pole it fell to 436-620, below applying
         # no force at all (~790; random actions ~450), and PPO recovered to > 900 within 30k-185k steps.
         _cartpole("CartpoleBalancePoleLengthIncrease", (1.0, 4.0), "cartpole balance pole length 1 -> 4", "balance"),
+        # The other direction, for chapter 5's "and back" (its walker and quadruped pairs go both ways).
+        _cartpole("CartpoleBalancePoleLengthDecrease", (4.0, 1.0), "cartpole balance pole length 4 -> 1", "balance"),
     )
 }
 

@@ -4,4 +4,4 @@
 them (the presets import torch; the CLI's help should not).
 """
 
-EXPERIMENT_NAMES = ("novgrid", "exploration", "worldcloner", "exploration-calibration")
+EXPERIMENT_NAMES = ("novgrid", "exploration", "dops", "worldcloner", "exploration-calibration")

@@ -150,7 +150,49 @@ def exploration_sweep(scale: str) -> list[RunSpec]:
     return specs
 
 
+# Chapter 5: DreamerV3 with uniform replay, with Curious Replay, and DOPS, through a NovGrid novelty and a dm_control
+# physics novelty in both directions (the thesis: walker thigh 0.175 <-> 0.3, quadruped torso density 1000 <-> 2000,
+# NovGrid DoorKeyChange and CrossingBarrier; 5 seeds). Every agent's Dreamer takes the scale's preset (``small``:
+# learning rates x10 and train ratio 32, issue 33's pilot; otta_lib.agents.dreamer.config.V3_SMALL), so the three
+# differ only in replay and in the actor/critic split. ``small`` is provisional, sized from that pilot
+# (data/pilots/dreamer-small): DreamerV3 small reached 95% of PPO's return on DoorKey-6x6 at 106k env steps (1 seed
+# so far) at ~30 CPU-min per 100k steps, so DoorKeyChange gets 150k before and 100k after the injection: ~75
+# CPU-min a run, ~19 core-hours for 3 agents x 5 seeds, over the issue's ~12. On cartpole balance the same Dreamer
+# had not reached PPO's bar in 120k steps (2 of 2 seeds, returns ~550 and rising), so the pole-length pair is not
+# in ``small`` until a candidate learns its source: a novelty on a source the baseline never learnt would measure
+# nothing. ``smoke`` runs both kinds (CI plumbing); ``paper`` is the thesis's tasks and adaptation budgets (100k RWRL,
+# 200k NovGrid), its source phase "until convergence, which required no more than 2 million environment steps in
+# the RWRL experiments and no more than 5 million in the NovGrid experiments" made those fixed budgets, and one
+# env (the thesis does not say how many; Algorithm 5.1 collects from one).
+_DOPS = {
+    "smoke": dict(tasks={"DoorKeyChange": ("TwoKeyDoorKey", 6, 768, 768),
+                         "CartpoleBalancePoleLengthIncrease": (None, None, 2000, 2000),
+                         "CartpoleBalancePoleLengthDecrease": (None, None, 2000, 2000)},
+                  n_envs=2, eval_every=0, eval_episodes=1, max_episode_steps=None, seeds=(0,)),
+    "small": dict(tasks={"DoorKeyChange": ("TwoKeyDoorKey", 6, 150_000, 100_000)},
+                  n_envs=3, eval_every=25_000, eval_episodes=5, max_episode_steps=None, seeds=(0, 1, 2, 3, 4)),
+    "paper": dict(tasks={"WalkerThighDecrease": (None, None, 2_000_000, 100_000),
+                         "WalkerThighIncrease": (None, None, 2_000_000, 100_000),
+                         "QuadrupedTorsoDensityIncrease": (None, None, 2_000_000, 100_000),
+                         "QuadrupedTorsoDensityDecrease": (None, None, 2_000_000, 100_000),
+                         "DoorKeyChange": ("TwoKeyDoorKey", 8, 5_000_000, 200_000),
+                         "CrossingBarrier": ("SimpleCrossing", 9, 5_000_000, 200_000)},
+                  n_envs=1, eval_every=50_000, eval_episodes=10, max_episode_steps=None, seeds=tuple(range(5))),
+}
+DOPS_AGENTS = ("dreamerv3", "dreamerv3-cr", "dops")
+
+
+def dops_sweep(scale: str) -> list[RunSpec]:
+    """Chapter 5's study, seed-major: the three replay schemes of :data:`DOPS_AGENTS` on every task of the scale."""
+    preset = dict(_DOPS[scale])
+    tasks, seeds = preset.pop("tasks"), preset.pop("seeds")
+    return [RunSpec(experiment="dops", novelty=novelty, env=env, size=size, agent=agent, seed=seed, scale=scale,
+                    pre_steps=pre, post_steps=post, agent_kwargs={"preset": scale}, **preset)
+            for seed in seeds for novelty, (env, size, pre, post) in tasks.items() for agent in DOPS_AGENTS]
+
+
 EXPERIMENTS = {"novgrid": novgrid_sweep, "worldcloner": worldcloner_sweep, "exploration": exploration_sweep,
+               "dops": dops_sweep,
                # Chapter 4's β calibration: otta_lib.experiments.calibration, imported when the sweep is built
                "exploration-calibration": lambda scale: __import__(
                    "otta_lib.experiments.calibration", fromlist=["calibration_sweep"]).calibration_sweep(scale)}
