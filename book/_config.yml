@@ -42,7 +42,7 @@ sphinx:
     html_css_files: [otta.css]
     html_favicon: _static/favicon.svg
     html_context:
-      default_mode: light
+      default_mode: auto   # follows the reader's system setting (light or dark)
     html_last_updated_fmt: ""
     # figures are numbered per chapter page by `otta site` (Sphinx would number them across the whole book)
     numfig: false

@@ -3,16 +3,21 @@
 The committed notebooks are built as they are, never re-executed. ``build_site`` prepares a Jupyter Book source
 folder (``build/book/``) from ``book/`` (configuration, CSS, JS) and writes into it:
 
-- ``index.md``: the thesis's title, one card per thesis chapter (built ones link to their page, the others are
-  marked planned) and the chapters' claims ledgers gathered into one table (from ``figures/*_claims_ledger.csv``);
+- ``index.md``: the thesis's title, the count of verdicts per chapter, one card per thesis chapter (built ones
+  link to their page, the others are marked planned) and the chapters' claims ledgers as cards
+  (:func:`otta_lib.book_format.cards_html`, from ``figures/*_claims_ledger.csv``), each linking to the section of
+  its chapter that holds the evidence;
 - one page per executed chapter notebook: a copy whose code cells are collapsed (``hide-input``), whose figures
-  are numbered captioned figures with alt text, followed by a download link for every CSV of the chapter in
-  ``figures/`` and a provenance footer read from the run manifests (commit, scale, number of runs, date);
+  are numbered captioned figures with alt text, whose ledger cards link to their evidence sections, followed by a
+  download link for every CSV of the chapter in ``figures/`` and a provenance section at the end: the cells the
+  notebook tags ``otta-provenance`` (its runs' commits and settings), moved there, and a footer read from the run
+  manifests (commit, scale, number of runs, date);
 - one short page per planned chapter;
 - one page per executed report card (``notebooks/report_card*.ipynb``, written by ``otta evaluate``), after the
   chapters, with its CSVs and the provenance of the agent's runs;
 
-then runs ``jupyter-book build`` and moves the HTML into ``site/``. Jupyter Book 2 fetches its theme from the web at
+then runs ``jupyter-book build`` and moves the HTML into ``site/``; any Sphinx warning fails the build
+(:class:`SiteWarnings`). Jupyter Book 2 fetches its theme from the web at
 build time; 1.x does not. MathJax, require.js and thebe are switched off in ``book/_config.yml`` and the theme's
 fonts are vendored in the theme's wheel, so a built page requests nothing outside ``site/``
 (``tests/test_site.py`` checks that in headless Chromium).
@@ -36,6 +41,7 @@ from pathlib import Path
 
 import nbformat
 
+from otta_lib import book_format
 from otta_lib.reports import CHAPTERS, REPO, SCALES
 
 THESIS_TITLE = "Efficient Adaptation of Reinforcement Learning Agents to Sudden Environmental Change"
@@ -79,7 +85,6 @@ BOOK_CHAPTERS = (
 # CSVs in figures/ that are not named after their chapter: tables of the thesis's appendix A belong to chapter 4
 APPENDIX_CHAPTER = {"a": 4}
 VERDICTS = ("reproduced", "not reproduced", "inconclusive", "not testable at this scale")
-LEDGER_COLUMNS = ("claim", "reference", "thesis", "ours", "verdict")
 
 
 def is_built(chapter: BookChapter, notebooks_dir: Path) -> bool:
@@ -203,8 +208,67 @@ def _esc(text) -> str:
 
 
 def _verdict_badge(verdict: str) -> str:
-    slug = re.sub(r"[^a-z]+", "-", (verdict or "").lower()).strip("-") or "none"
-    return f'<span class="otta-verdict otta-verdict-{slug}">{_esc(verdict)}</span>'
+    return book_format.badge(verdict)
+
+
+# ---------------------------------------------------------------------------------- anchors and evidence
+def _plain_heading(text: str) -> str:
+    """A Markdown heading's text as Sphinx titles it (inline code, emphasis and link syntax dropped)."""
+    text = re.sub(r"\[([^\]]*)\]\([^)]*\)", r"\1", text)
+    return re.sub(r"[`*_]", "", text).strip()
+
+
+def section_anchors(notebook) -> list[tuple[str, str]]:
+    """``[(heading text, its HTML id)]`` of a page's section headings, in order, as Sphinx makes the ids
+    (``docutils.nodes.make_id`` of the title); a title used twice gets no stable id and is left out."""
+    from docutils.nodes import make_id
+
+    found = []
+    for cell in notebook.cells:
+        if cell.cell_type != "markdown":
+            continue
+        in_fence = False
+        for line in cell.source.splitlines():
+            if line.lstrip().startswith(("```", ":::")):
+                in_fence = not in_fence
+            heading = re.match(r"^(#{1,6})\s+(.*?)\s*#*\s*$", line)
+            if heading and not in_fence:
+                text = _plain_heading(heading.group(2))
+                found.append((text, make_id(text)))
+    counts = Counter(ident for _, ident in found)
+    return [(text, ident) for text, ident in found if ident and counts[ident] == 1]
+
+
+_REFERENCE = re.compile(r"(Tables?|Figs?\.|Figures?|§)\s*([A-Z]?\d+(?:\.\d+)?)")
+
+
+def evidence_section(reference: str, anchors: list[tuple[str, str]]) -> tuple[str, str] | None:
+    """The section of a chapter page that holds the evidence for a claim citing ``reference`` ("Table 6.1",
+    "Fig. 4.4, Table 4.3"): ``(heading text, id)`` of the first section whose heading names the same table or
+    figure (the ledger's own section excepted), or ``None``."""
+    for kind, number in _REFERENCE.findall(reference or ""):
+        word = "Fig" if kind.startswith("Fig") else "Table" if kind.startswith("Table") else "§"
+        pattern = re.compile(rf"(?<![\d.]){re.escape(number)}(?![\d])")
+        for text, ident in anchors:
+            if "ledger" in text.lower():
+                continue
+            if word in text and pattern.search(text):
+                return text, ident
+    return None
+
+
+def _evidence(anchors: list[tuple[str, str]], page: str = ""):
+    """``evidence(row)`` for :func:`otta_lib.book_format.cards_html`: the link to a claim's evidence section on
+    ``page`` (``""``: this page)."""
+
+    def link(row: dict):
+        found = evidence_section(row.get("reference", ""), anchors)
+        if found is None:
+            return None
+        text, ident = found
+        return f"{page}#{ident}", f"§ {text}"
+
+    return link
 
 
 def _md_output(text: str) -> dict:
@@ -230,7 +294,7 @@ def _provenance_html(info: dict) -> str:
     except ValueError:
         pass
     bad = f" ({info['bad_files']} invalid files left out)" if info["bad_files"] else ""
-    return ('<div class="otta-provenance" id="provenance">\n'
+    return ('<div class="otta-provenance" id="provenance-of-the-data">\n'
             '<p class="otta-provenance-title">Provenance of the data on this page</p>\n<dl>\n'
             f"<dt>Scale</dt><dd><code>{_esc(info['scale'])}</code></dd>\n"
             f"<dt>Runs</dt><dd><span class=\"otta-runs\">{info['runs']}</span> finished runs of "
@@ -290,16 +354,44 @@ def _book_notebook(notebook_path: Path, page: str, figure_key: str, label, figur
     return notebook, scale, number
 
 
+PROVENANCE_TAG = "otta-provenance"
+
+
 def _write_with_footer(notebook, csvs: list[Path], info: dict, page: Path) -> None:
-    """Append the CSV downloads and the provenance footer, copy the CSVs beside the page and write it."""
+    """Append the CSV downloads and the provenance section, copy the CSVs beside the page and write it.
+
+    The provenance section ends the page: the cells the notebook tags ``otta-provenance`` (the code commits of its
+    runs, the settings they were trained with) are moved there from where they stand, before the footer read from
+    the run manifests."""
     for path in csvs:
         shutil.copy2(path, page.parent / "figures" / path.name)
+    moved = [c for c in notebook.cells if PROVENANCE_TAG in c.metadata.get("tags", [])]
+    notebook.cells = [c for c in notebook.cells if PROVENANCE_TAG not in c.metadata.get("tags", [])]
     downloads = _download_list(csvs, "figures") if csvs else "No CSV of this page in `figures/` yet."
     notebook.cells.append(nbformat.v4.new_markdown_cell(
         "## Data of this page\n\nEvery table on this page as CSV (written by the notebook into `figures/`):\n\n"
         f"{downloads}\n", metadata={"tags": ["otta-downloads"]}))
+    notebook.cells.append(nbformat.v4.new_markdown_cell(
+        "## Provenance\n\nWhere the numbers on this page come from: the runs' code commits, scale and date.",
+        metadata={"tags": ["otta-provenance-heading"]}))
+    notebook.cells.extend(moved)
     notebook.cells.append(nbformat.v4.new_markdown_cell(_provenance_html(info)))
     nbformat.write(notebook, page)
+
+
+def _link_ledger_cards(notebook, rows: list[dict] | None, anchors: list[tuple[str, str]]) -> int:
+    """Redraw the notebook's ledger cards (the output :func:`otta_lib.book_format.ledger_cards` displayed) with a
+    link to each claim's evidence section on the page, from the ledger's CSV rows; returns how many it redrew."""
+    done = 0
+    if not rows:
+        return done
+    for cell in notebook.cells:
+        for output in cell.get("outputs", []):
+            data = output.get("data", {})
+            if 'class="otta-ledger-cards"' in str(data.get("text/html", "")):
+                data["text/html"] = book_format.cards_html(rows, evidence=_evidence(anchors))
+                done += 1
+    return done
 
 
 def _heading(notebook, default: str) -> str:
@@ -315,9 +407,12 @@ def chapter_page(chapter: BookChapter, notebook_path: Path, figures_dir: Path, r
                                              figures_dir, out_dir, f"otta report {chapter.key}")
     csvs = chapter_csvs(chapter, scale, figures_dir)
     info = provenance(chapter, scale, runs_root)
+    ledger = read_ledger(chapter, scale, figures_dir)
+    anchors = section_anchors(notebook)
+    _link_ledger_cards(notebook, ledger, anchors)
     page = out_dir / f"{chapter.page}.ipynb"
     _write_with_footer(notebook, csvs, info, page)
-    return page, {"scale": scale, "ledger": read_ledger(chapter, scale, figures_dir), "provenance": info,
+    return page, {"scale": scale, "ledger": ledger, "provenance": info, "anchors": anchors,
                   "figures": number, "csvs": csvs, "heading": _heading(notebook, chapter.title)}
 
 
@@ -361,49 +456,68 @@ def planned_page(chapter: BookChapter, out_dir: Path) -> Path:
     return page
 
 
+def _counts_text(ledger: list[dict]) -> str:
+    return ", ".join(f"{n} {v}" for v, n in book_format.verdict_counts(ledger)) or "no claims ledger yet"
+
+
 def _card(chapter: BookChapter, summary: dict | None) -> str:
     if summary is None:
         return (f":::{{grid-item-card}} Chapter {chapter.number} — {chapter.short}\n:class-card: otta-card "
                 f"otta-card-planned\n\n**{chapter.title}**\n\n{chapter.about}\n\n"
                 f'<span class="otta-badge otta-badge-planned">planned</span>\n:::\n')
     ledger = summary["ledger"] or []
-    counts = Counter(row.get("verdict", "") for row in ledger)
-    verdicts = ", ".join(f"{n} {v}" for v, n in counts.most_common()) or "no claims ledger yet"
     info = summary["provenance"]
     return (f":::{{grid-item-card}} Chapter {chapter.number} — {chapter.short}\n:link: {chapter.page}\n"
             f":link-type: doc\n:class-card: otta-card otta-card-built\n\n**{chapter.title}**\n\n{chapter.about}\n\n"
             f'<span class="otta-badge otta-badge-built">{_esc(summary["scale"])} scale · {info["runs"]} runs</span>'
-            f"\n\n{len(ledger)} claims: {verdicts}.\n:::\n")
+            f"\n\n{len(ledger)} claims: {_counts_text(ledger)}.\n:::\n")
 
 
-def _ledger_table(rows: list[tuple[BookChapter, dict | None]]) -> str:
-    head = "".join(f"<th>{h}</th>" for h in ("Chapter", "Claim", "Verdict", "Thesis", "Ours (IQM [95% CI], n)"))
+def _verdict_counts_table(rows: list[tuple[BookChapter, dict | None]]) -> str:
+    """The landing page's count of verdicts per chapter: one row per chapter, one column per verdict."""
+    head = "".join(f"<th>{_verdict_badge(v)}</th>" for v in VERDICTS)
     body = []
     for chapter, summary in rows:
         link = f'<a href="{chapter.page}.html">{chapter.number} — {_esc(chapter.short)}</a>'
         if summary is None:
-            body.append(f'<tr class="otta-ledger-planned"><td>{link}</td><td>{_esc(chapter.title)}: no notebook '
-                        f"yet</td><td>{_verdict_badge('planned')}</td><td></td><td></td></tr>")
+            body.append(f'<tr class="otta-counts-planned"><td>{link}</td>'
+                        f'<td colspan="{len(VERDICTS) + 1}">planned: no notebook yet</td></tr>')
+            continue
+        counts = dict(book_format.verdict_counts(summary["ledger"] or []))
+        cells = "".join(f'<td class="otta-count">{counts.get(v, 0) or "·"}</td>' for v in VERDICTS)
+        body.append(f"<tr><td>{link}</td>{cells}<td class=\"otta-count\">{sum(counts.values())}</td></tr>")
+    return ('<table class="otta-verdict-counts" id="verdict-counts">\n'
+            f"<thead><tr><th>Chapter</th>{head}<th>claims</th></tr></thead>\n<tbody>\n" + "\n".join(body)
+            + "\n</tbody></table>")
+
+
+def _ledger_cards(rows: list[tuple[BookChapter, dict | None]]) -> str:
+    """Every chapter's claims ledger as cards (:func:`otta_lib.book_format.cards_html`), chapter by chapter, each
+    card linking to the section of its chapter's page that holds the evidence. One HTML block (no blank line)."""
+    parts = []
+    for chapter, summary in rows:
+        title = f"Chapter {chapter.number} — {chapter.short}"
+        link = f'<a href="{chapter.page}.html">{_esc(title)}</a>'
+        if summary is None:
+            parts.append(f'<p class="otta-ledger-chapter otta-ledger-planned">{link}: planned, no claims '
+                         "ledger yet</p>")
             continue
         ledger = summary["ledger"]
         if not ledger:
-            body.append(f"<tr><td>{link}</td><td>the notebook writes no claims ledger yet</td><td></td><td></td>"
-                        "<td></td></tr>")
+            parts.append(f'<p class="otta-ledger-chapter">{link}: the notebook writes no claims ledger yet</p>')
             continue
-        for row in ledger:
-            claim = _esc(row.get("claim"))
-            if row.get("reference"):
-                claim += f'<br><span class="otta-ref">{_esc(row["reference"])}</span>'
-            body.append(f"<tr><td>{link}</td><td>{claim}</td><td>{_verdict_badge(row.get('verdict', ''))}</td>"
-                        f"<td>{_esc(row.get('thesis'))}</td><td>{_esc(row.get('ours'))}</td></tr>")
-    return ('<div class="otta-table-scroll"><table class="otta-ledger" id="claims-ledger">\n'
-            f"<thead><tr>{head}</tr></thead>\n<tbody>\n" + "\n".join(body) + "\n</tbody></table></div>")
+        parts.append(f'<p class="otta-ledger-chapter">{link} · {_esc(_counts_text(ledger))}</p>')
+        parts.append(book_format.cards_html(ledger, evidence=_evidence(summary.get("anchors", []),
+                                                                       f"{chapter.page}.html"),
+                                            chapter_label=f"Ch. {chapter.number}"))
+    block = '<div class="otta-ledger-all" id="all-claims">\n' + "\n".join(parts) + "\n</div>"
+    return re.sub(r"\n\s*\n", "\n", block)
 
 
 def _cards_section(cards: list[tuple[str, dict]]) -> str:
     if not cards:
         return ""
-    items = "\n".join(f"- [{_esc(s['heading'])}]({page}.md): `{_esc(s['agent'])}` at `{_esc(s['scale'])}`, "
+    items = "\n".join(f"- {{doc}}`{_esc(s['heading'])} <{page}>`: `{_esc(s['agent'])}` at `{_esc(s['scale'])}`, "
                        f"{s['provenance']['runs']} runs" for page, s in cards)
     return f"""
 ## Report cards
@@ -419,8 +533,7 @@ def landing_page(rows: list[tuple[BookChapter, dict | None]], out_dir: Path,
                  report_cards: list[tuple[str, dict]] = ()) -> Path:
     cards = "\n".join(_card(c, s) for c, s in rows)
     built = [s for _, s in rows if s is not None]
-    counts = Counter(r.get("verdict", "") for s in built for r in (s["ledger"] or []))
-    tally = ", ".join(f"{n} {v}" for v, n in counts.most_common())
+    tally = _counts_text([r for s in built for r in (s["ledger"] or [])])
     page = out_dir / "index.md"
     page.write_text(f"""# {THESIS_TITLE}
 
@@ -430,6 +543,13 @@ tables from the `otta_lib` library and the runs in `data/runs/`, with the thesis
 number on these pages comes from the committed executed notebooks (`make site` builds this book from them without
 re-executing anything); `make reproduce` regenerates them.
 ```
+
+## Verdicts by chapter
+
+Each claim of the thesis that the chapters check gets one verdict, computed by one rule from a 95% confidence
+interval over our runs (`otta_lib.verdicts`); in all, {tally or "no claims yet"}.
+
+{_verdict_counts_table(rows)}
 
 ## Chapters
 
@@ -442,11 +562,13 @@ re-executing anything); `make reproduce` regenerates them.
 
 ## Claims ledger
 
-Each chapter opens with its claims ledger: the thesis's claim and number, ours (IQM [95% CI], n) and a verdict
-(reproduced / not reproduced / inconclusive / not testable at this scale) computed by one rule from the
-confidence intervals. Gathered here from the chapters' `figures/*_claims_ledger.csv`; in all, {tally or "no claims yet"}.
+Each chapter opens with its claims ledger, gathered here from the chapters' `figures/*_claims_ledger.csv`. A card
+gives the verdict (reproduced: the whole interval satisfies the claim; not reproduced: none of it does;
+inconclusive: it straddles the threshold; not testable at this scale: the data cannot answer), the claim as the
+thesis makes it with its reference, the thesis's number beside ours (the statistic, its 95% interval and the runs
+it rests on), why the verdict is what it is, and a link to the section of the chapter that holds the evidence.
 
-{_ledger_table(rows)}
+{_ledger_cards(rows)}
 {_cards_section(list(report_cards))}""", encoding="utf-8")
     return page
 
@@ -482,14 +604,30 @@ def write_book_source(src: Path, notebooks_dir: Path, figures_dir: Path, runs_ro
     return built + [page for page, _ in cards]
 
 
+class SiteWarnings(RuntimeError):
+    """The book built, but Sphinx warned (a broken link or reference, a missing file, a malformed directive):
+    ``warnings`` are the warning lines."""
+
+    def __init__(self, warnings: list[str]):
+        super().__init__(f"jupyter-book build printed {len(warnings)} warning(s); the book must build without "
+                         "any:\n" + "\n".join(warnings[:40]))
+        self.warnings = warnings
+
+
+def build_warnings(output: str) -> list[str]:
+    """The Sphinx warning lines in Jupyter Book's output (``path:line: WARNING: ...``, ``WARNING: ...``)."""
+    return [line.strip() for line in output.splitlines() if re.search(r"(^|: )WARNING\b", line)]
+
+
 def build_site(site_dir=None, notebooks_dir=None, figures_dir=None, runs_root=None, build_dir=None,
-               quiet=True) -> list[Path]:
+               quiet=True, strict=True) -> list[Path]:
     """Build the book into ``site_dir`` (default ``site/``); returns the pages (HTML) that were built: the
     chapters', then the report cards'.
 
     A chapter notebook that was never executed is an error (a page without results would look like one with them).
-    The notebooks are not executed here. Sphinx warnings are errors only where they break a page: a failed build
-    raises with Jupyter Book's output.
+    The notebooks are not executed here. A failed build raises with Jupyter Book's output; so does, with
+    ``strict`` (the default: ``make site``), a build that printed any Sphinx warning (:class:`SiteWarnings`,
+    nothing is moved into ``site_dir``): a warning is a broken link, reference or file on some page.
     """
     site_dir = Path(site_dir) if site_dir else REPO / "site"
     notebooks_dir = Path(notebooks_dir) if notebooks_dir else REPO / "notebooks"
@@ -512,6 +650,9 @@ def build_site(site_dir=None, notebooks_dir=None, figures_dir=None, runs_root=No
                            f"{result.stderr[-4000:]}")
     if not quiet:
         print(result.stdout[-2000:])
+    warnings = build_warnings(result.stdout + "\n" + result.stderr)
+    if strict and warnings:
+        raise SiteWarnings(warnings)
     for junk in (".buildinfo", ".doctrees", "_sources", "reports"):
         path = html_dir / junk
         if path.is_dir():

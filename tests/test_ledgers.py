@@ -146,7 +146,9 @@ def test_chapter_6_reads_a_failure_to_adapt_as_one():
 def test_chapter_6_does_not_count_runs_that_never_left_the_old_path_as_converged_again():
     # "converged again 4/5" on LavaProof counted runs whose old path already passed the bar
     nb = nbformat.read(NOTEBOOKS / CHAPTERS["worldcloner"].notebook, as_version=4)
-    text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
+    # printed lines (streams) and the conclusions a notebook shows as prose (book_format.say: their text/plain)
+    text = "\n".join(o.get("text", "") or o.get("data", {}).get("text/plain", "")
+                      for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
     line = next(ln for ln in text.splitlines() if ln.startswith("- LavaProof (") and "Verdicts:" in ln)
     said = re.search(r"converged again after the novelty: WorldCloner (\d+) of (\d+)", line)
     assert said, line

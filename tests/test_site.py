@@ -13,6 +13,7 @@ from __future__ import annotations
 import base64
 import csv
 import functools
+import html.parser
 import http.server
 import io
 import json
@@ -32,9 +33,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from otta_lib import book_format
 from otta_lib.reports import CHAPTERS, REPO
-from otta_lib.site import (BOOK_CHAPTERS, THESIS_TITLE, build_site, card_notebooks, chapter_csvs, is_built,
-                           notebook_scale)
+from otta_lib.site import (BOOK_CHAPTERS, THESIS_TITLE, SiteWarnings, build_site, card_notebooks, chapter_csvs,
+                           is_built, notebook_scale)
+from otta_lib.verdicts import VERDICTS
 
 CHROMIUM = shutil.which("chromium")
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -42,8 +45,8 @@ CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic
                   "--disable-extensions", "--disable-default-apps", "--mute-audio", "--hide-scrollbars",
                   # nothing but loopback resolves: a request off the machine cannot leave it, and is logged below
                   "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
-                  "--remote-debugging-port=0", "--window-size=1280,900"]
-WIDTH = 1280
+                  "--remote-debugging-port=0", "--window-size=1400,900"]
+WIDTH = 1400  # the reader's desktop width of issue 38: the 772 px text column beside the sidebars
 NOTEBOOKS = REPO / "notebooks"
 FIGURES = REPO / "figures"
 BUILT = [c for c in BOOK_CHAPTERS if is_built(c, NOTEBOOKS)]
@@ -277,8 +280,31 @@ def _visit(browser: Browser, base: str, page: str) -> dict:
         search: !!document.querySelector('form.bd-search, .search-button, button.search-button__button'),
         cards: [...document.querySelectorAll('.otta-card')].map(c => ({text: c.textContent.replace(/\\s+/g, ' '),
                  link: (c.querySelector('a') || {}).href || null, planned: c.classList.contains('otta-card-planned')})),
-        ledgerRows: [...document.querySelectorAll('#claims-ledger tbody tr')].map(
+        claims: [...document.querySelectorAll('.otta-ledger-cards .otta-claim-card')].map(c => {
+                 const text = sel => ((c.querySelector(sel) || {}).innerText || '').trim();
+                 const r = c.getBoundingClientRect();
+                 return {verdict: text('.otta-verdict'), claim: text('.otta-claim-text'), chapter: text('.otta-claim-chapter'),
+                         thesis: text('.otta-claim-thesis'), ours: text('.otta-claim-ours'), why: text('.otta-claim-why'),
+                         evidence: (c.querySelector('.otta-claim-evidence a') || {}).href || null,
+                         badgeFirst: c.querySelector('.otta-claim-head > :first-child').classList.contains('otta-verdict'),
+                         width: r.width, scrolls: c.scrollWidth > c.clientWidth + 1}; }),
+        ledgerChapters: [...document.querySelectorAll('.otta-ledger-all .otta-ledger-chapter')].map(p => p.innerText.trim()),
+        counts: [...document.querySelectorAll('#verdict-counts tbody tr')].map(
                  tr => [...tr.querySelectorAll('td')].map(td => td.innerText.trim())),
+        // every element of the article that scrolls sideways, but code blocks and tables (which scroll in their box)
+        sideways: [...document.querySelectorAll('article *')].filter(el => {
+                 if (el.closest('.cell_input, div.highlight, .otta-table-scroll, .output.text_html table')) return false;
+                 if (el.matches('.output.text_html, .cell_output') && el.querySelector('table')) return false;
+                 return el.scrollWidth > el.clientWidth + 1 && el.clientWidth > 0
+                        && ['auto', 'scroll'].includes(getComputedStyle(el).overflowX); })
+                 .map(el => el.tagName + '.' + el.className + ': ' + (el.innerText || '').slice(0, 80)),
+        // text outputs (prose, streams) never wider than the column
+        wideText: [...document.querySelectorAll('.cell_output .output.stream, .cell_output .output.text_markdown, .cell_output .output.text_plain')]
+                 .filter(el => el.scrollWidth > el.clientWidth + 1).map(el => (el.innerText || '').slice(0, 80)),
+        column: (document.querySelector('article') || document.body).clientWidth,
+        order: [...document.querySelectorAll('article section > h2, .otta-ledger-cards, .tag_otta-provenance, .otta-provenance')]
+                 .map(el => el.matches('h2') ? 'h2:' + el.textContent.replace('#', '').trim()
+                                         : el.className.split(' ').find(c => c.startsWith('tag_') || c.startsWith('otta-'))),
         figures: [...document.querySelectorAll('figure.otta-figure')].map(f => {
                  const img = f.querySelector('img');
                  return {alt: img.alt, caption: (f.querySelector('figcaption') || {}).textContent || '',
@@ -329,6 +355,25 @@ def test_every_csv_of_the_book_belongs_to_exactly_one_page():
     assert all(len(v) == 1 for v in owners.values()), {k: v for k, v in owners.items() if len(v) > 1}
 
 
+def _ledger_csv(chapter) -> list[dict]:
+    nb = nbformat.read(NOTEBOOKS / CHAPTERS[chapter.key].notebook, as_version=4)
+    ledger = FIGURES / f"{CHAPTERS[chapter.key].experiment}_{notebook_scale(nb)}_claims_ledger.csv"
+    with ledger.open(newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+def _check_claim_cards(cards: list[dict], claims: list[dict], where: str) -> None:
+    """Every ledger card shows its verdict first, the claim, the thesis's number, ours as a statistic with its n,
+    and a non-empty why, and fits the column (nothing in it scrolls sideways)."""
+    assert [(c["claim"], c["verdict"]) for c in cards] == [(r["claim"], r["verdict"]) for r in claims], where
+    for card in cards:
+        assert card["badgeFirst"] and card["verdict"] in VERDICTS, (where, card)
+        assert card["thesis"].lower().startswith("thesis") and len(card["thesis"]) > len("Thesis") + 1, (where, card)
+        assert card["ours"].lower().startswith("ours") and re.search(r"\d+(?: vs \d+)? runs?\b", card["ours"]), (where, card)
+        assert card["why"].lower().startswith("why") and len(card["why"]) > 20, (where, card)
+        assert not card["scrolls"] and card["width"] <= 800, (where, card)
+
+
 def test_landing_page_has_a_card_per_chapter_and_the_gathered_ledger(site, served, browser, shots):
     seen = _visit(browser, served, "index.html")
     browser.screenshot(height=1800).save(shots / "landing.png")
@@ -340,19 +385,27 @@ def test_landing_page_has_a_card_per_chapter_and_the_gathered_ledger(site, serve
             assert card["planned"] and "planned" in card["text"] and card["link"] is None
         else:
             assert not card["planned"] and card["link"].endswith(f"/{chapter.page}.html")
-    rows = seen["ledgerRows"]
-    for chapter in BOOK_CHAPTERS:
-        mine = [r for r in rows if r[0].startswith(f"{chapter.number} ")]
+    # the count of verdicts per chapter at the top: one row per chapter, one column per verdict and the total
+    assert [row[0] for row in seen["counts"]] == [f"{c.number} — {c.short}" for c in BOOK_CHAPTERS]
+    for chapter, row in zip(BOOK_CHAPTERS, seen["counts"]):
         if chapter in PLANNED:
-            assert len(mine) == 1 and mine[0][2] == "planned"
+            assert "planned" in row[1]
             continue
-        nb = nbformat.read(NOTEBOOKS / CHAPTERS[chapter.key].notebook, as_version=4)
-        ledger = FIGURES / f"{CHAPTERS[chapter.key].experiment}_{notebook_scale(nb)}_claims_ledger.csv"
-        with ledger.open(newline="", encoding="utf-8") as f:
-            claims = list(csv.DictReader(f))
-        assert [(r[1].split("\n")[0], r[2], r[4]) for r in mine] == [
-            (c["claim"], c["verdict"], c["ours"]) for c in claims], chapter.key
-    assert seen["search"] and seen["overflow"] <= 0
+        claims = _ledger_csv(chapter)
+        expected = [str(sum(r["verdict"] == v for r in claims) or "·") for v in VERDICTS] + [str(len(claims))]
+        assert row[1:] == expected, (chapter.key, row)
+    # the same cards as the chapters', chapter by chapter, each naming its chapter
+    cards = seen["claims"]
+    for chapter in BUILT:
+        mine = [c for c in cards if c["chapter"] == f"Ch. {chapter.number}"]
+        _check_claim_cards(mine, _ledger_csv(chapter), f"landing, chapter {chapter.number}")
+    assert len(cards) == sum(len(_ledger_csv(c)) for c in BUILT)
+    assert all(any(t.startswith(f"Chapter {c.number} ") for t in seen["ledgerChapters"]) for c in BOOK_CHAPTERS)
+    assert seen["search"] and seen["overflow"] <= 0 and not seen["sideways"], seen["sideways"]
+    box = browser.evaluate("""(() => { const el = document.getElementById('all-claims');
+        el.scrollIntoView({block: 'start'}); return el.getBoundingClientRect().top + scrollY; })()""")
+    assert box > 0
+    browser.screenshot(height=1800).save(shots / "landing_ledger.png")
 
 
 @pytest.mark.parametrize("chapter", BUILT, ids=lambda c: c.key)
@@ -383,9 +436,21 @@ def test_chapter_page_reads_as_a_book_chapter(site, served, browser, shots, chap
         source = source.resize((shot.width, round(full_height)), Image.BILINEAR).crop((0, 0, shot.width, shot.height))
         error = np.abs(np.asarray(shot.convert("L"), float) - np.asarray(source, float)).mean()
         assert error < 25, f"{chapter.key} figure {number}: the screen differs from {src} ({error:.1f} grey levels)"
-    # wide tables scroll inside the page; the page itself never scrolls sideways at 1280 px
+    # wide tables scroll inside the page; the page itself never scrolls sideways at 1400 px, nor does anything on
+    # it but code and tables; no line of text output is wider than the column
     assert seen["overflow"] <= 0
     assert all(t["scrolls"] in ("auto", "scroll") for t in seen["tables"] if t["wide"])
+    assert not seen["sideways"], seen["sideways"]
+    assert not seen["wideText"], seen["wideText"]
+    # the claims ledger as cards, one per row of the chapter's ledger CSV
+    _check_claim_cards(seen["claims"], _ledger_csv(chapter), chapter.key)
+    assert any(c["evidence"] for c in seen["claims"]), "no card links to its evidence"
+    # provenance (the runs' commits, the settings they were trained with) ends the page, after everything else
+    order = seen["order"]
+    assert order.index("otta-ledger-cards") < order.index("h2:Provenance") < order.index("otta-provenance"), order
+    assert order[-1] == "otta-provenance" and order.index("h2:Provenance") == max(
+        i for i, o in enumerate(order) if o.startswith("h2:")), order
+    assert all(i > order.index("h2:Provenance") for i, o in enumerate(order) if o == "tag_otta-provenance"), order
     # a download link for every CSV of the chapter, each served
     nb = nbformat.read(NOTEBOOKS / CHAPTERS[chapter.key].notebook, as_version=4)
     expected = {p.name: p for p in chapter_csvs(chapter, notebook_scale(nb), FIGURES)}
@@ -399,6 +464,9 @@ def test_chapter_page_reads_as_a_book_chapter(site, served, browser, shots, chap
     assert re.search(r"Commit [0-9a-f]{10}", text) and re.search(r"Date of the data \d{4}-\d{2}-\d{2}", text), text
     browser.evaluate("scrollTo(0, 0)")
     browser.screenshot(height=1800).save(shots / f"chapter_{chapter.number}.png")
+    browser.evaluate("document.querySelector('.otta-ledger-cards').scrollIntoView({block: 'start'})")
+    time.sleep(0.1)
+    browser.screenshot(height=1800).save(shots / f"chapter_{chapter.number}_ledger.png")
 
 
 @pytest.mark.skipif(not CARDS, reason="no executed report card in notebooks/")
@@ -437,3 +505,101 @@ def test_search_finds_the_chapters_offline(served, browser):
     hits = browser.wait_for("[...document.querySelectorAll('#search-results li a')].map(a => a.getAttribute('href'))")
     assert not browser.errors, browser.errors
     assert any(h.startswith(BUILT[0].page) for h in hits or []), hits
+
+
+# ------------------------------------------------------------------------------------- links, anchors, warnings
+class _Links(html.parser.HTMLParser):
+    """The ids and the hrefs of one HTML page."""
+
+    def __init__(self):
+        super().__init__()
+        self.ids, self.hrefs, self.twice = set(), [], set()
+
+    def handle_starttag(self, tag, attrs):
+        attrs = dict(attrs)
+        if attrs.get("id"):
+            if attrs["id"] in self.ids:
+                self.twice.add(attrs["id"])
+            self.ids.add(attrs["id"])
+        if tag == "a" and attrs.get("name"):
+            self.ids.add(attrs["name"])
+        for key in ("href", "src"):
+            if attrs.get(key) and (tag in ("a", "link", "img", "script")):
+                self.hrefs.append(attrs[key])
+
+
+def _parse(path: Path) -> _Links:
+    links = _Links()
+    links.feed(path.read_text(encoding="utf-8"))
+    return links
+
+
+def test_every_internal_link_and_anchor_resolves(site):
+    """Every link of every page of the book points at a file of the site and, with a fragment, at an id of it."""
+    root, _ = site
+    pages = {p: _parse(p) for p in root.glob("*.html")}
+    broken = []
+    for page, links in pages.items():
+        for href in links.hrefs:
+            parsed = urllib.parse.urlsplit(href)
+            if parsed.scheme in ("data", "mailto", "javascript") or href.startswith(("data:", "javascript:")):
+                continue
+            assert not parsed.scheme and not parsed.netloc, f"{page.name}: {href} leaves the site"
+            target = (page.parent / urllib.parse.unquote(parsed.path)).resolve() if parsed.path else page
+            if not target.is_file():
+                broken.append(f"{page.name}: {href} (no such file)")
+                continue
+            if parsed.fragment and target.suffix == ".html":
+                ids = pages[target].ids if target in pages else _parse(target).ids
+                if urllib.parse.unquote(parsed.fragment) not in ids:
+                    broken.append(f"{page.name}: {href} (no such anchor)")
+    assert not broken, broken
+    twice = {p.name: sorted(links.twice) for p, links in pages.items() if links.twice}
+    assert not twice, f"ids used twice on a page (an anchor to them is ambiguous): {twice}"
+    # the report cards are linked from the landing page as pages, never as "#report_card.md"
+    assert "#report_card" not in (root / "index.html").read_text(encoding="utf-8")
+
+
+def test_a_sphinx_warning_fails_the_build(tmp_path, monkeypatch):
+    """`make site` fails on any Sphinx warning (the module's book above built with none): here a planned page
+    with a broken reference."""
+    import otta_lib.site as site_module
+
+    planned = site_module.planned_page
+
+    def broken_page(chapter, out_dir):
+        page = planned(chapter, out_dir)
+        page.write_text(page.read_text(encoding="utf-8") + "\nSee {doc}`a page that is not there <no_such_page>`.\n",
+                        encoding="utf-8")
+        return page
+
+    monkeypatch.setattr(site_module, "planned_page", broken_page)
+    (tmp_path / "notebooks").mkdir()
+    with pytest.raises(SiteWarnings) as failed:
+        build_site(tmp_path / "site", notebooks_dir=tmp_path / "notebooks", build_dir=tmp_path / "build")
+    assert any("no_such_page" in w for w in failed.value.warnings), failed.value.warnings
+    assert not (tmp_path / "site").exists()
+
+
+# ------------------------------------------------------------------------------------- the committed ledgers
+LEDGERS = sorted(FIGURES.glob("*_claims_ledger.csv"))
+
+
+def _rows(path):
+    with path.open(newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("path", LEDGERS, ids=lambda p: p.stem)
+def test_every_committed_ledger_row_has_a_statistic_with_n_and_a_why(path):
+    rows = _rows(path)
+    assert rows
+    for row in rows:
+        line = book_format.ours_line(row)
+        assert re.search(r"\d+(?: vs \d+)? runs?\b", line), line  # the runs it rests on
+        assert book_format.statistic_name(row) and book_format.statistic_name(row) in line
+        reason = book_format.why(row)
+        assert len(reason) > 20 and reason.endswith(".") and reason[0].isupper(), (row["claim"], reason)
+    html = book_format.cards_html(rows)
+    assert html.count('class="otta-claim-card') == len(rows)
+    assert html.count('class="otta-verdict otta-verdict-') == len(rows)
