@@ -28,6 +28,7 @@ from torch import nn
 from otta_lib.agents.dreamer.behaviour import BehaviourSplit, ImaginedBatch
 from otta_lib.agents.dreamer.bottleneck import ACT, IMAGINE, Bottleneck, BottleneckContext, IdentityBottleneck
 from otta_lib.agents.dreamer.config import DreamerConfig, check_spaces, image_stages
+from otta_lib.agents.dreamer.diagnostics import REPLAY_DIAGNOSTICS, ReplayRecord
 from otta_lib.agents.dreamer.maths import (ReturnNormalizer, TwoHot, kl_loss, lambda_returns, sample_onehot, symexp,
                                            symlog, unimix_logprobs)
 from otta_lib.agents.dreamer.networks import (ConvDecoder, ConvEncoder, OneHotFeat, VectorDecoder, VectorEncoder, mlp,
@@ -194,12 +195,20 @@ class DreamerAgent:
     learning can be read afterwards (a DreamerV2 run that collapsed to time-outs had a critic valuing a
     never-ending episode above the goal's 0.97, fed by a reward head predicting about +0.007 where the reward
     is 0; data/pilots/dreamer-v2-collapse).
+
+    With ``replay_diagnostics`` the agent also keeps a :class:`~.diagnostics.ReplayRecord` (``replay_record``):
+    its windows gain :data:`~.diagnostics.REPLAY_DIAGNOSTICS` (the post-novelty share of the world-model
+    batches, the actor's and the critic's TD errors and their overlap) and the record holds every replayed
+    step's visits, for :meth:`~.diagnostics.ReplayRecord.visits_by_age`. It is off by default so that a plain
+    run's diagnostics and checkpoint are as they were; it changes nothing that is trained (no random draw, no
+    value the losses see).
     """
 
     def __init__(self, venv, config: DreamerConfig, seed: int, *, selector: Selector | None = None,
                  bottleneck: Callable[[int], Bottleneck] | None = None,
                  behaviour_split: Callable[[ImaginedBatch], tuple[ImaginedBatch, ImaginedBatch]] | None = None,
-                 diagnostics_every: int = 50, info_fields: dict[str, tuple] | None = None):
+                 diagnostics_every: int = 50, info_fields: dict[str, tuple] | None = None,
+                 replay_diagnostics: bool = False):
         if isinstance(diagnostics_every, bool) or not isinstance(diagnostics_every, int) or diagnostics_every < 1:
             raise ValueError(f"diagnostics_every must be a positive int (updates), got {diagnostics_every!r}")
         if not isinstance(config, DreamerConfig):
@@ -248,7 +257,10 @@ class DreamerAgent:
         self.last_metrics: dict[str, float] = {}
         self.diagnostics_every = diagnostics_every
         self.diagnostics: list[dict] = []
-        self._window: dict[str, list[float]] = {name: [] for name in DIAGNOSTICS}
+        self.replay_record = ReplayRecord(len(self.replay.reward)) if replay_diagnostics else None
+        #: the names of each :attr:`diagnostics` row's values (besides its env step and update count)
+        self.diagnostic_names = DIAGNOSTICS + (REPLAY_DIAGNOSTICS if replay_diagnostics else ())
+        self._window: dict[str, list[float]] = {name: [] for name in self.diagnostic_names}
 
     # -- acting ---------------------------------------------------------------------------------------------
     def _obs_tensor(self, obs: np.ndarray) -> torch.Tensor:
@@ -270,9 +282,10 @@ class DreamerAgent:
         self._prev = torch.zeros(self.num_envs, self.action_dim)
         self._first = np.ones(self.num_envs, dtype=bool)
         envs = np.arange(self.num_envs)
-        self.replay.add(envs, obs, np.zeros((self.num_envs, self.action_dim)), np.zeros(self.num_envs),
-                        np.ones(self.num_envs, bool), np.zeros(self.num_envs, bool),
-                        self._info_values(self._reset_infos(), envs))
+        rows = self.replay.add(envs, obs, np.zeros((self.num_envs, self.action_dim)), np.zeros(self.num_envs),
+                               np.ones(self.num_envs, bool), np.zeros(self.num_envs, bool),
+                               self._info_values(self._reset_infos(), envs))
+        self._note_writes(rows, self._reset_infos(), envs)
 
     def _reset_infos(self) -> list[dict]:
         """The infos of each sub-env's latest reset (SB3 keeps them beside the auto-reset observation)."""
@@ -312,14 +325,26 @@ class DreamerAgent:
             rows[i] = infos[i]["terminal_observation"]
             terminal[i] = not infos[i].get("TimeLimit.truncated", False)
         envs = np.arange(self.num_envs)
-        self.replay.add(envs, rows, action.numpy(), rewards, np.zeros(self.num_envs, bool), terminal,
-                        self._info_values(infos, envs))
+        written = self.replay.add(envs, rows, action.numpy(), rewards, np.zeros(self.num_envs, bool), terminal,
+                                  self._info_values(infos, envs))
+        self._note_writes(written, infos, envs)      # a terminal row is of the episode it ends
         if dones.any():
             done = np.flatnonzero(dones)
-            self.replay.add(done, obs[done], np.zeros((len(done), self.action_dim)), np.zeros(len(done)),
-                            np.ones(len(done), bool), np.zeros(len(done), bool),
-                            self._info_values(self._reset_infos(), done))
+            written = self.replay.add(done, obs[done], np.zeros((len(done), self.action_dim)), np.zeros(len(done)),
+                                      np.ones(len(done), bool), np.zeros(len(done), bool),
+                                      self._info_values(self._reset_infos(), done))
+            self._note_writes(written, self._reset_infos(), done)
         self._obs, self._prev, self._first = obs, action, dones
+
+    def _note_writes(self, rows, infos, envs) -> None:
+        """Tell the replay record (if any) which rows sub-envs ``envs`` just wrote, and their episodes' novelty
+        phase: ``info["novelty_phase"]`` (NovGrid's and dm_control's; it changes only at a reset), else the
+        vector env's current phase (an env without novelties: 0)."""
+        if self.replay_record is None:
+            return
+        current = int(getattr(self.venv, "phase", 0))
+        phases = np.array([int(infos[i].get("novelty_phase", current)) for i in envs], dtype=np.int64)
+        self.replay_record.on_write(rows, self.env_steps, phases)
 
     def learn(self, total_steps: int, recorder, checkpoint_path=None, checkpoint_every: int = 0) -> "DreamerAgent":
         """Step the venv until ``total_steps`` env steps (summed over sub-envs), training at the train ratio.
@@ -432,6 +457,8 @@ class DreamerAgent:
     def _update(self) -> None:
         """One gradient step of the world model, then one of the actor and of the critic, on one replayed batch."""
         starts, batch = self.replay.sample(self.config.batch_size, self.rng)
+        if self.replay_record is not None:
+            self.replay_record.on_sample(batch["rows"])
         h, z, cont, feedback = self._world_model_step(batch)
         td, split_feedback = self._behaviour_step(h, z, cont, batch.get("source"))
         feedback["td_error"] = td
@@ -448,8 +475,9 @@ class DreamerAgent:
         self._record_diagnostics()
 
     def _record_diagnostics(self) -> None:
-        for name in DIAGNOSTICS:
-            self._window[name].append(self.last_metrics[name])
+        latest = self.last_metrics if self.replay_record is None else {**self.last_metrics, **self.replay_record.last}
+        for name in self.diagnostic_names:
+            self._window[name].append(latest[name])
         if self.wm_updates % self.diagnostics_every == 0:
             row = {"env_step": self.env_steps, "world_model_updates": self.wm_updates}
             for name, values in self._window.items():
@@ -543,6 +571,9 @@ class DreamerAgent:
                                  critic_value_max=float(imagined.values.max()))
         with torch.no_grad():
             td = (imagined.weights * (imagined.returns - imagined.values[:-1]).abs()).mean(0)
+        if self.replay_record is not None:   # the same δ a DOPS split sorts by (dops.trajectory_td_error)
+            self.replay_record.on_split(td.numpy(), actor_batch.start_index.numpy(),
+                                        critic_batch.start_index.numpy())
         return td.reshape(c.batch_size, c.seq_len).numpy(), split_feedback
 
     def _imagine(self, h, z, cont0) -> ImaginedBatch:
@@ -723,7 +754,10 @@ class DreamerAgent:
             "venv": cloudpickle.dumps(self.venv),
             "acting": {"obs": self._obs, "h": self._h, "z": self._z, "prev": self._prev, "first": self._first},
             "recorder": recorder.state_dict(),
-            "diagnostics": {"rows": self.diagnostics, "window": self._window},
+            "diagnostics": {"rows": self.diagnostics, "window": self._window,
+                            # only with a record: a plain run's checkpoint stays as it was
+                            **({"replay": self.replay_record.state_dict()} if self.replay_record is not None
+                               else {})},
         }
 
     def save(self, path, recorder) -> None:
@@ -761,3 +795,5 @@ class DreamerAgent:
         self._prev, self._first = acting["prev"], acting["first"]
         recorder.load_state_dict(state["recorder"])
         self.diagnostics, self._window = state["diagnostics"]["rows"], state["diagnostics"]["window"]
+        if self.replay_record is not None:
+            self.replay_record.load_state_dict(state["diagnostics"]["replay"])

@@ -11,6 +11,10 @@
 
 Cost: one Curious-Replay draw and write-back (O(B·T log N)) and one sort of the B·T trajectories (O(BT log BT))
 per update.
+
+What the mechanism does in a run -- the post-novelty share of the world-model batches, the |δ| of the actor's and
+the critic's trajectories and their overlap, the visits of replayed steps by age -- is recorded by
+:mod:`.diagnostics` (every ``dops`` run records it).
 """
 
 from __future__ import annotations

@@ -17,6 +17,15 @@ and 7's agents are variants like ``dreamerv3``: a new entry here and its name in
 A Dreamer run's episode table has, besides every run's columns and ``world_model_updates``, the agent's
 diagnostics (:data:`~.agent.DIAGNOSTICS`: ``critic_value``, ``policy_entropy``, ``reward_bias_at_zero``,
 ``wm_loss``, ``critic_value_max``), each row reading the latest 50-update window that ended at or before its env step.
+
+Runs that record the replay's diagnostics (:mod:`.diagnostics`: the variants with a replay mechanism,
+``Variant.replay_diagnostics``, and every Dreamer run of a study in :data:`REPLAY_DIAGNOSTICS_STUDIES`, so that
+chapter 5's uniform baseline is measured as its two rivals are) have the columns of
+:data:`~.diagnostics.REPLAY_DIAGNOSTICS` too, window by window like the others, and their manifest has
+``replay_visits_by_age``, the end-of-run visits of the stored steps binned by age
+(:meth:`~.diagnostics.ReplayRecord.visits_by_age`). Other runs' tables and manifests are as they were before
+these diagnostics existed (tests/test_agent_seam.py holds a plain DreamerV3's, bit for bit): a new column there
+would break that reference, and the columns only mean something where replays are compared.
 """
 
 from __future__ import annotations
@@ -58,6 +67,7 @@ class Variant:
     options: dict = field(default_factory=dict)
     defaults: dict = field(default_factory=dict)   # DreamerConfig fields this variant sets (agent_kwargs override)
     wrappers: Callable[..., tuple] = no_wrappers
+    replay_diagnostics: bool = False   # record :mod:`.diagnostics` in every run (else only in the studies below)
 
 
 def curious_replay_seams(spec, config, options) -> dict:
@@ -91,10 +101,18 @@ _CR_OPTIONS = {"cr_c": 1e4, "cr_beta": 0.7, "cr_alpha": 0.7, "cr_eps": 0.01}
 VARIANTS: dict[str, Variant] = {
     "dreamerv3": Variant("v3"),
     "dreamerv2": Variant("v2"),
-    "dreamerv3-cr": Variant("v3", curious_replay_seams, options=dict(_CR_OPTIONS)),
+    "dreamerv3-cr": Variant("v3", curious_replay_seams, options=dict(_CR_OPTIONS), replay_diagnostics=True),
     "dops": Variant("v3", dops_seams, options={**_CR_OPTIONS, "dops_uniform": 0.2, "dops_overlap": 0.5},
-                    defaults={"critic_loss": "huber"}),
+                    defaults={"critic_loss": "huber"}, replay_diagnostics=True),
 }
+#: Experiments whose every Dreamer run records :mod:`.diagnostics` (chapter 5's: its notebook compares the
+#: uniform baseline's replay with Curious Replay's and DOPS').
+REPLAY_DIAGNOSTICS_STUDIES = frozenset({"dops"})
+
+
+def records_replay(spec) -> bool:
+    """Whether ``spec``'s run records the replay's diagnostics (:mod:`.diagnostics`)."""
+    return variant(spec.agent).replay_diagnostics or spec.experiment in REPLAY_DIAGNOSTICS_STUDIES
 
 
 def _cbwm_variants() -> dict[str, Variant]:
@@ -194,18 +212,25 @@ class RunDreamer:
         self.venv.close()
 
     def finish(self, table):
-        """The table with the agent's diagnostics (:data:`~.agent.DIAGNOSTICS`) as columns: each row gets the
-        latest window that ended at or before its env step (NaN before the first)."""
-        return with_diagnostics(table, self.agent.diagnostics)
+        """The table with the agent's diagnostics (:attr:`~.agent.DreamerAgent.diagnostic_names`) as columns:
+        each row gets the latest window that ended at or before its env step (NaN before the first); with a
+        replay record, ``table.attrs["replay_visits_by_age"]`` (to the manifest) as well."""
+        agent = self.agent
+        out = with_diagnostics(table, agent.diagnostics, agent.diagnostic_names)
+        if agent.replay_record is not None:
+            out.attrs["replay_visits_by_age"] = agent.replay_record.visits_by_age(agent.env_steps)
+        return out
 
 
-def with_diagnostics(table, diagnostics: list[dict]):
+def with_diagnostics(table, diagnostics: list[dict], names=None):
+    """``table`` with a column per diagnostic in ``names`` (default :data:`~.agent.DIAGNOSTICS`), each row the
+    value of the latest of ``diagnostics``' windows whose env step is at or before its own (NaN before any)."""
     from otta_lib.agents.dreamer.agent import DIAGNOSTICS
 
     steps = np.array([row["env_step"] for row in diagnostics], dtype=np.int64)
     latest = np.searchsorted(steps, table["env_step"].to_numpy(), side="right") - 1
     columns = {}
-    for name in DIAGNOSTICS:
+    for name in DIAGNOSTICS if names is None else names:
         # .get: a checkpoint written before a diagnostic was added resumes with NaN for it in its early windows
         values = np.array([row.get(name, np.nan) for row in diagnostics] + [np.nan], dtype=np.float64)
         columns[name] = values[np.where(latest >= 0, latest, len(diagnostics))]
@@ -217,7 +242,7 @@ def build(spec, config: DreamerAgentConfig):
 
     venv = envs.make_train_venv(spec, _wrappers(spec, config))
     seams = variant(spec.agent).seams(spec, config.dreamer, dict(config.options))
-    return RunDreamer(DreamerAgent(venv, config.dreamer, spec.seed, **seams))
+    return RunDreamer(DreamerAgent(venv, config.dreamer, spec.seed, replay_diagnostics=records_replay(spec), **seams))
 
 
 def make_eval_env(spec, config: DreamerAgentConfig):

@@ -189,9 +189,10 @@ class SequenceReplay:
         self._steps = np.arange(seq_len)
 
     def add(self, envs: np.ndarray, obs, prev_action, reward, is_first, is_terminal,
-            extra: Mapping[str, np.ndarray] | None = None) -> None:
+            extra: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
         """Append one row to each stream in ``envs`` (distinct sub-env ids), values aligned with ``envs``;
-        ``extra`` holds a value per stream for every declared extra field, and nothing else."""
+        ``extra`` holds a value per stream for every declared extra field, and nothing else. Returns the flat
+        rows written (aligned with ``envs``), as the selector's :meth:`~Selector.on_write` gets them."""
         envs = np.asarray(envs, dtype=np.int64)
         extra = extra or {}
         if set(extra) != set(self.extra):
@@ -211,6 +212,7 @@ class SequenceReplay:
         self.head[envs] = (self.head[envs] + 1) % self.stream_capacity
         self.filled[envs] = np.minimum(self.filled[envs] + 1, self.stream_capacity)
         self.selector.on_write(rows)
+        return rows
 
     def __len__(self) -> int:
         return int(self.filled.sum())
