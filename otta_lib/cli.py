@@ -100,9 +100,29 @@ def _names(text: str) -> list[str]:
     return names
 
 
+def _run_protocol(args) -> int:
+    """``otta run cbwm``: the chapter-7 protocol's own runner (it resumes by phase, not by run)."""
+    from otta_lib.experiments import cbwm
+
+    unsupported = [flag for flag, given in (("--executor", args.executor != "serial"), ("--workers", args.workers != 1),
+                                            ("--address", args.address), ("--envs", args.envs),
+                                            ("--replace", args.replace)) if given]
+    if unsupported:
+        raise ValueError(f"otta run {args.experiment} takes --scale, --out, --seeds and --agents only; got "
+                         f"{', '.join(unsupported)}")
+    argv = ["--scale", args.scale] + (["--out", args.out] if args.out else [])
+    argv += (["--seeds", *map(str, args.seeds)] if args.seeds else [])
+    argv += (["--variants", *args.agents] if args.agents else [])
+    return cbwm.main(argv)
+
+
 def _run(args) -> int:
+    from otta_lib.experiments import PROTOCOL_NAMES
     from otta_lib.experiments.executors import run_sweep
     from otta_lib.experiments.presets import sweep
+
+    if args.experiment in PROTOCOL_NAMES:
+        return _run_protocol(args)
 
     specs = sweep(args.experiment, args.scale, seeds=args.seeds, agents=args.agents, envs=args.envs)
     out = args.out or f"data/runs/{args.experiment}/{args.scale}"
@@ -217,7 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
     from otta_lib.reports import CHAPTERS
 
     from otta_lib.agents.deadline import DEFAULT as RUN_TIMEOUT
-    from otta_lib.experiments import EXPERIMENT_NAMES
+    from otta_lib.experiments import EXPERIMENT_NAMES, PROTOCOL_NAMES
 
     defaults = _HelpWithDefaults
     parser = argparse.ArgumentParser(prog="otta", description=DESCRIPTION, formatter_class=defaults)
@@ -248,8 +268,8 @@ def build_parser() -> argparse.ArgumentParser:
     progress_flag(p)
     p = command("run", "run an experiment's sweep; runs with a valid finished shard are skipped, invalid ones "
                        "re-run", _run)
-    p.add_argument("experiment", choices=EXPERIMENT_NAMES, help="which study: a chapter's, or the calibration "
-                                                               "of chapter 4's intrinsic-reward strength")
+    p.add_argument("experiment", choices=EXPERIMENT_NAMES + PROTOCOL_NAMES,
+                   help="which study: a chapter's, or the calibration of chapter 4's intrinsic-reward strength")
     p.add_argument("--scale", default="small", choices=SCALES, help="the preset's size")
     p.add_argument("--executor", default="serial", choices=["serial", "process", "ray"],
                    help="where runs train: this process, a pool of processes, or Ray tasks")

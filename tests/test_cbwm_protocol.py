@@ -246,3 +246,16 @@ def test_the_scales_are_the_documented_ones():
     with pytest.raises(ValueError, match=r"unknown scale 'huge'"):
         cbwm.protocol("huge")
     assert all(phase in cbwm.PHASE_TASK for phase in ONLINE_PHASES)
+
+
+def test_otta_run_cbwm_hands_the_protocol_its_options_and_refuses_the_sweeps(tmp_path, capsys):
+    from otta_lib.cli import main
+
+    assert main(["run", "cbwm", "--scale", "smoke", "--executor", "process"]) == 2
+    assert "takes --scale, --out, --seeds and --agents only; got --executor" in capsys.readouterr().err
+    out = tmp_path / "cbwm"
+    assert main(["run", "cbwm", "--scale", "smoke", "--out", str(out), "--agents", "dreamerv3", "--seeds", "0"]) == 0
+    assert (out / "seed0" / "dataset.npz").exists()
+    phases = sorted(p.parent.name for p in (out / "seed0" / "dreamerv3").rglob("manifest.json"))
+    assert {"pretrain", "source", "adapt", "return"} <= set(phases)
+    assert not (out / "seed0" / "cbwm").exists()              # --agents narrowed the variants

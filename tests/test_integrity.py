@@ -411,5 +411,7 @@ def test_cli_choices_are_the_librarys():
 
     run = next(a for a in build_parser()._actions if isinstance(getattr(a, "choices", None), dict)).choices["run"]
     experiment = next(a for a in run._actions if a.dest == "experiment")
-    assert sorted(experiment.choices) == sorted(EXPERIMENTS)
+    from otta_lib.experiments import PROTOCOL_NAMES
+
+    assert sorted(experiment.choices) == sorted([*EXPERIMENTS, *PROTOCOL_NAMES])
     assert {c.experiment for c in CHAPTERS.values()} <= set(EXPERIMENTS)
