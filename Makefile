@@ -8,7 +8,7 @@ SCALE ?= small
 WORKERS ?= 2
 TEST_WORKERS ?= 2
 
-.PHONY: setup test bench bench-peers lock clean reproduce site
+.PHONY: setup test bench bench-peers lock clean reproduce site lab
 
 setup: $(STAMP)
 
@@ -46,6 +46,14 @@ reproduce: $(STAMP)
 # builds and reads offline (book/ holds its configuration; build/book/ the generated sources).
 site: $(STAMP)
 	$(VENV)/bin/otta site
+
+# The chapter notebooks in JupyterLab, from this environment, with the kernel they name (python3: the one `make
+# setup` installs into .venv, ahead of any of the user's own by JUPYTER_PATH). LAB_ARGS adds options (the test
+# passes --no-browser, a port and a token). As root (this project's machines are) Jupyter needs --allow-root.
+LAB_ARGS ?=
+lab: $(STAMP)
+	JUPYTER_PATH=$(CURDIR)/$(VENV)/share/jupyter $(VENV)/bin/jupyter lab --ServerApp.root_dir=notebooks \
+		--MappingKernelManager.default_kernel_name=python3 $(if $(filter 0,$(shell id -u)),--allow-root) $(LAB_ARGS)
 
 bench: $(STAMP)
 	$(VENV)/bin/otta bench novgrid

@@ -40,6 +40,7 @@ sphinx:
     html_copy_source: false
     html_static_path: [_static]
     html_css_files: [otta.css]
+    html_js_files: [otta-lightbox.js]
     html_favicon: _static/favicon.svg
     html_context:
       default_mode: auto   # follows the reader's system setting (light or dark)

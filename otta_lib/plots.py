@@ -5,9 +5,13 @@ Every figure has a title, axis labels with units, and is saved as PDF (print) an
 
 The style, in one place:
 
-* one colour and marker per agent on every chapter's figures (:data:`AGENT_STYLES`, :func:`agent_style`);
-* panels in a grid of at most :data:`MAX_COLUMNS` columns, sized to stay legible on a 1280 px page
-  (:func:`panel_grid`), with one legend outside the data (:func:`legend_outside`);
+* one colour and marker per agent on every chapter's figures (:data:`AGENT_STYLES`, :func:`agent_style`), any two
+  colours far apart (CIE76 ΔE >= 35 between every pair; a test holds them to 20);
+* sized for the book's 772 px column: at most :data:`COLUMN_INCHES` wide at 192 dpi (2x), so no PNG is wider than
+  :data:`MAX_PNG_WIDTH` px and no text smaller than :data:`MIN_FONT_PT` pt as the book shows it; titles wider than
+  their panels are wrapped by :func:`save`;
+* panels in a grid of at most :data:`MAX_COLUMNS` columns (:func:`panel_grid`), with one legend outside the data
+  (:func:`legend_outside`);
 * engineering tick labels on step axes: 100k, 1.5M (:func:`engineering_ticks`);
 * a 95% CI band or bar wherever an IQM is drawn.
 """
@@ -27,37 +31,47 @@ from matplotlib.lines import Line2D
 from matplotlib.ticker import EngFormatter, MaxNLocator
 
 STYLE = {
-    "figure.dpi": 110, "savefig.dpi": 150, "font.size": 10, "axes.titlesize": 10.5, "axes.labelsize": 10,
+    "figure.dpi": 110, "savefig.dpi": 192, "font.size": 10, "axes.titlesize": 10.5, "axes.labelsize": 10,
+    "xtick.labelsize": 9, "ytick.labelsize": 9, "figure.titlesize": 11,
     "axes.spines.top": False, "axes.spines.right": False, "axes.grid": True, "grid.alpha": 0.3,
     "legend.frameon": False, "legend.fontsize": 9,
 }
+# The book's text column is 772 CSS px wide. A figure at most COLUMN_INCHES wide, saved at 192 dpi (2x a CSS
+# inch of 96 px), is at most MAX_PNG_WIDTH px: sharp on a 2x screen and shown at no less than its own size, so
+# that its text is no smaller than the point sizes it was drawn with (MIN_FONT_PT and up).
+COLUMN_PX = 772
+COLUMN_INCHES = COLUMN_PX / 96
+MAX_PNG_WIDTH = 2 * COLUMN_PX
+MIN_FONT_PT = 9
 INJECTION_STYLE = {"color": "black", "linestyle": ":", "linewidth": 1.2}
 # Okabe-Ito's colour-blind-safe eight, then Paul Tol's muted set for the rest; used for what is not an agent.
 PALETTE = ["#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#882255", "#000000"]
 # Every agent of the thesis keeps its colour and marker on every figure. The baseline is black; an agent under
 # evaluation by a report card (not one of the thesis's) is red, so it stands out beside them.
 AGENT_STYLES: dict[str, tuple[str, str]] = {
+    # chosen together so that any two of them (and OUTSIDE_AGENT) are at least 35 apart in CIE76 ΔE (a test
+    # requires 20): chapter 4's eleven agents share a figure, and so do chapter 6's and a report card's
     "ppo": ("#000000", "o"),
-    "noisynets": ("#E69F00", "s"),
-    "icm": ("#56B4E9", "^"),
-    "diayn": ("#009E73", "D"),
-    "rnd": ("#0072B2", "v"),
-    "ngu": ("#D55E00", "P"),
-    "ride": ("#CC79A7", "X"),
-    "girl": ("#999933", "<"),
+    "noisynets": ("#F38400", "s"),
+    "icm": ("#1E90FF", "^"),
+    "diayn": ("#228833", "D"),
+    "rnd": ("#FF1493", "v"),
+    "ngu": ("#800000", "P"),
+    "ride": ("#33BBEE", "X"),
+    "girl": ("#8DB600", "<"),
     "re3": ("#882255", ">"),
-    "rise": ("#44AA99", "h"),
-    "revd": ("#7F7F7F", "p"),
-    "worldcloner": ("#332288", "*"),
-    "worldcloner-real": ("#88CCEE", "x"),   # chapter 6's imagination ablation
-    "dreamerv2": ("#AA4499", "d"),
-    "dreamerv3": ("#B8860B", "H"),
+    "rise": ("#604E97", "h"),
+    "revd": ("#848482", "p"),
+    "worldcloner": ("#000080", "*"),
+    "worldcloner-real": ("#009988", "x"),   # chapter 6's imagination ablation
+    "dreamerv2": ("#F99379", "d"),
+    "dreamerv3": ("#654522", "H"),
 }
 OUTSIDE_AGENT = ("#E41A1C", "8")
 # Labels that name an agent in other words ("None (PPO)" is chapter 4's label for plain PPO).
 _ALIASES = {"none": "ppo"}
-MAX_COLUMNS = 3
-PANEL_SIZE = (4.0, 3.0)  # inches per panel: three panels at 150 dpi are 1800 px, read at 1280 px without squinting
+MAX_COLUMNS = 2
+PANEL_SIZE = (3.9, 2.8)  # inches per panel: two panels and their labels fit the column (COLUMN_INCHES)
 MARKERS_PER_CURVE = 8
 
 
@@ -141,22 +155,89 @@ def figure_title(fig) -> str:
     return " ".join(title.split())
 
 
+def fit_title(fig, width: float | None = None) -> None:
+    """Wrap the figure's suptitle onto as many lines as it takes to be no wider than ``width`` inches (default:
+    the figure's own width), so that a long title never widens the saved figure beyond its panels."""
+    title = fig._suptitle
+    if title is None or not title.get_text().strip():
+        return
+    renderer = fig.canvas.get_renderer()
+    limit = (width or fig.get_size_inches()[0]) * fig.dpi * 0.98
+    text = " ".join(title.get_text().split())
+    chars = len(text)
+    while chars > 20 and title.get_window_extent(renderer).width > limit:
+        chars = int(chars * 0.9)
+        title.set_text(textwrap.fill(text, chars))
+    # a title that now runs into the panels (their titles included) moves up above them: the saved figure's
+    # tight box grows to hold it
+    fig.canvas.draw()
+    tops = [ax.get_tightbbox(renderer).y1 for ax in fig.axes if ax.get_visible() and ax.has_data()]
+    pad = 4 * fig.dpi / 72
+    if tops and title.get_window_extent(renderer).y0 < max(tops) + pad:
+        title.set_y((max(tops) + pad) / fig.bbox.height)
+        title.set_va("bottom")
+
+
+def fit_panel_titles(fig) -> None:
+    """Set a panel title wider than its panel in a smaller size, down to :data:`MIN_FONT_PT`, so that it does not
+    run into its neighbour's."""
+    renderer = fig.canvas.get_renderer()
+    for ax in fig.axes:
+        if not ax.get_visible() or not ax.get_title().strip():
+            continue
+        width = ax.get_window_extent(renderer).width * 1.08
+        extent = ax.title.get_window_extent(renderer).width
+        if extent > width:
+            ax.title.set_fontsize(max(MIN_FONT_PT, ax.title.get_fontsize() * width / extent))
+            extent = ax.title.get_window_extent(renderer).width
+        if extent > width:  # still too wide at the smallest size: onto more lines
+            lines = ax.get_title().split("\n")
+            chars = max(10, int(max(map(len, lines)) * width / extent * 0.95))
+            ax.title.set_text("\n".join(textwrap.fill(line, chars) for line in lines))
+
+
+def min_font_size(fig) -> float:
+    """The smallest point size of any visible text the figure draws: titles, axis labels, tick labels, legends
+    and notes (tick labels of hidden axes aside)."""
+    fig.canvas.draw()
+    texts = list(fig.texts) + ([fig._suptitle] if fig._suptitle is not None else [])
+    for legend in fig.legends:
+        texts += legend.get_texts()
+    for ax in fig.axes:
+        if not ax.get_visible():
+            continue
+        texts += [ax.title, ax._left_title, ax._right_title, *ax.texts]
+        if ax.get_legend() is not None:
+            texts += ax.get_legend().get_texts()
+        if ax.axison:
+            for axis in (ax.xaxis, ax.yaxis):
+                if axis.get_visible():
+                    texts += [axis.label, *axis.get_ticklabels()]
+    sizes = [t.get_fontsize() for t in texts if t.get_visible() and t.get_text().strip()]
+    return float(min(sizes)) if sizes else float(plt.rcParams["font.size"])
+
+
 def save(fig, name: str, figures_dir="figures", *, title: str | None = None) -> list[Path]:
     """Write ``name``.pdf and ``name``.png into ``figures_dir``; returns the paths.
 
     Both files carry ``title`` (default: :func:`figure_title`) as their ``Title`` metadata, which the site reads
-    for the figure's caption and alt text. No creation dates or version stamps: a regenerated figure is
-    byte-identical when nothing changed.
+    for the figure's alt text. The suptitle is wrapped to the figure's width first (:func:`fit_title`). The PNG
+    also carries its panels' axis labels (``Axes``) and its smallest font size in points (``MinFontPt``), which
+    a test holds to :data:`MIN_FONT_PT` at the size the book shows it. No creation dates or version stamps: a
+    regenerated figure is byte-identical when nothing changed.
     """
     figures_dir = Path(figures_dir)
     figures_dir.mkdir(parents=True, exist_ok=True)
     paths = [figures_dir / f"{name}.{ext}" for ext in ("pdf", "png")]
     title = figure_title(fig) if title is None else " ".join(title.split())
+    fit_panel_titles(fig)
+    fit_title(fig)
     fig.savefig(paths[0], bbox_inches="tight",
                 metadata={"Title": title, "CreationDate": None, "Producer": None, "Creator": None})
     # after a draw, so that tick labels exist for axis_labels to read
     fig.savefig(paths[1], bbox_inches="tight",
-                metadata={"Title": title, "Software": None, "Axes": json.dumps(axis_labels(fig))})
+                metadata={"Title": title, "Software": None, "Axes": json.dumps(axis_labels(fig)),
+                          "MinFontPt": f"{min_font_size(fig):g}"})
     return paths
 
 
@@ -247,7 +328,7 @@ def interval_plot(table, title: str, xlabel: str, ax=None, *, panel: str = "metr
     order = list(order) if order is not None else list(dict.fromkeys(table["algorithm"]))
     if ax is None:
         height = 0.9 + 0.28 * len(order)
-        fig, axes, _ = panel_grid(len(panels), ncols=ncols, panel_size=(3.8, height), sharey=True)
+        fig, axes, _ = panel_grid(len(panels), ncols=ncols, panel_size=(3.9, height), sharey=True)
     else:
         fig, axes = ax.figure, [ax]
     y = np.arange(len(order))[::-1]
@@ -265,7 +346,7 @@ def interval_plot(table, title: str, xlabel: str, ax=None, *, panel: str = "metr
                     markerfacecolor=color if has_ci else "white", linestyle="none")
         if not np.isfinite(rows["estimate"].to_numpy(dtype=float)).any():  # say so rather than draw empty axes
             ax.text(0.5, 0.5, "no estimate\n(no kept run, or undefined\non every kept run)", ha="center",
-                    va="center", transform=ax.transAxes, fontsize=8, color="0.4")
+                    va="center", transform=ax.transAxes, fontsize=9, color="0.4")
             ax.set_xticks([])
         elif engineering:
             engineering_ticks(ax, "x", nbins=4)
@@ -275,21 +356,25 @@ def interval_plot(table, title: str, xlabel: str, ax=None, *, panel: str = "metr
         ax.set_ylim(-0.7, len(order) - 0.3)
         ax.set(title=str(value), xlabel=xlabel)
     fig.suptitle(title)
+    fit_title(fig)
     fig.tight_layout(w_pad=1.5)
     return fig
 
 
-def before_after(pairs, title: str, *, pairs_per_row: int = 2, image_size: float = 2.0, wrap: int = 46):
+def before_after(pairs, title: str, *, pairs_per_row: int = 2, image_size: float = 1.9, wrap: int | None = None):
     """Renders of environments before and after their novelty, with what changed written under each pair.
 
     ``pairs`` is a list of ``(name, before_rgb, after_rgb, caption)``; the two images are titled "before" and
-    "after", and ``name: caption`` (wrapped at ``wrap`` characters) is set under the pair. Returns the figure.
+    "after", and ``name: caption`` (wrapped at ``wrap`` characters, default: the pair's width) is set under the
+    pair. Images are ``image_size`` inches, less where the row would be wider than the column. Returns the figure.
     """
     style()
     n = len(pairs)
     rows = -(-n // pairs_per_row)
+    image_size = min(image_size, (COLUMN_INCHES - 0.3 - 0.3 * (pairs_per_row - 1)) / (2 * pairs_per_row))
+    wrap = wrap or int(2 * image_size * 13)
     texts = [textwrap.fill(f"{name}: {caption}", wrap) for name, _, _, caption in pairs]
-    text_height = 0.2 + 0.15 * max((t.count("\n") + 1 for t in texts), default=1)
+    text_height = 0.2 + 0.17 * max((t.count("\n") + 1 for t in texts), default=1)
     row_height = image_size + 0.25 + text_height
     height = row_height * rows + 0.4
     fig = plt.figure(figsize=(2 * image_size * pairs_per_row + 0.3 * (pairs_per_row - 1), height))
@@ -302,10 +387,10 @@ def before_after(pairs, title: str, *, pairs_per_row: int = 2, image_size: float
             ax = fig.add_subplot(inner[0, j])
             ax.imshow(image)
             ax.set_axis_off()
-            ax.set_title(phase, fontsize=8)
+            ax.set_title(phase, fontsize=9)
         text_ax = fig.add_subplot(inner[1, :])
         text_ax.set_axis_off()
-        text_ax.text(0.5, 1.0, text, ha="center", va="top", fontsize=8, transform=text_ax.transAxes)
+        text_ax.text(0.5, 1.0, text, ha="center", va="top", fontsize=9, transform=text_ax.transAxes)
     fig.suptitle(title, y=1.0, va="top")
     return fig
 
@@ -321,11 +406,14 @@ def metric_illustration(x, y, injection: float, *, pre_max: float, post_no_adapt
     the data.
     """
     style()
-    fig, ax = plt.subplots(figsize=(7.2, 4.0))
+    fig, ax = plt.subplots(figsize=(7.4, 4.0))
     ax.plot(x, y, color=AGENT_STYLES["ppo"][0], linewidth=0.8, label="performance")
     ax.axvline(injection, **INJECTION_STYLE, label="novelty injected")
-    ax.axhline(pre_max, color=PALETTE[2], linestyle="--", linewidth=1, label=pre_label)
-    ax.axhline(asymptote, color=PALETTE[1], linestyle="--", linewidth=1, label="asymptotic adaptive performance")
+    # each level over the phase it belongs to, so that the two never lie on one another when they are equal:
+    # the pre-novelty maximum before the injection, the asymptote after it
+    ax.hlines(pre_max, min(x), injection, color=PALETTE[2], linestyle="--", linewidth=1.4, label=pre_label)
+    ax.hlines(asymptote, injection, max(x), color=PALETTE[1], linestyle=(0, (6, 2, 1, 2)), linewidth=1.4,
+              label="asymptotic adaptive performance")
     arrow = {"arrowstyle": "<->", "linewidth": 1.6, "shrinkA": 0, "shrinkB": 0}
     # the resilience arrow sits just left of the injection line, where the curve is at its plateau
     offset = 0.012 * (max(x) - min(x))
@@ -344,5 +432,6 @@ def metric_illustration(x, y, injection: float, *, pre_max: float, post_no_adapt
     ax.set(title=title, xlabel=xlabel, ylabel=ylabel)
     engineering_ticks(ax, "x")
     h, _ = ax.get_legend_handles_labels()
-    ax.legend(handles=h + handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    # under the axes, in two columns at the legend size: beside them it made the figure too wide for the column
+    ax.legend(handles=h + handles, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)
     return fig

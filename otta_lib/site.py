@@ -202,6 +202,62 @@ def figure_label(stem: str, chapter: BookChapter, scale: str) -> str:
     return text[:1].upper() + text[1:]
 
 
+# Every chapter figure's number in the thesis's own numbering and one sentence of what to look for (the plot's
+# title, the alt text, says what it is). A figure that redraws one of the thesis's takes that figure's number;
+# one the thesis has no counterpart for takes a letter after the chapter's number (Fig. 4.A). "(ours)" keeps
+# either apart from the thesis's figure the prose cites. Keys are file stems with the scale left out.
+FIGURES: dict[str, tuple[str, str]] = {
+    "novgrid_novelties_before_after": (
+        "Fig. 3.1", "In each pair only the novelty's property differs: the agent cannot see it before it acts."),
+    "novgrid_aggregate_intervals": (
+        "Fig. 3.A", "Compare the width of each interval with the gap between the IQM and the mean: with five runs, "
+                    "read the intervals, not the digits."),
+    "novgrid_learning_curves": (
+        "Fig. 3.B", "Look at the drop at the dotted injection line and how many env steps the band takes to climb "
+                    "back to its level before it."),
+    "novgrid_metrics_illustration": (
+        "Fig. 3.2", "Each of the thesis's four metrics is measured on this one real curve: match each arrow and "
+                    "line in the legend to the part of the curve it reads."),
+    "exploration_environments_before_after": (
+        "Fig. 4.1", "Under each pair, the property the novelty changes and whether the old policy still works."),
+    "exploration_learning_curves_all": (
+        "Figs. 4.2, 4.4, 4.5", "Look for an agent whose curve climbs back after the dotted line sooner than PPO's "
+                               "(black, circles) with bands that do not overlap."),
+    "exploration_learning_curves_selected": (
+        "Fig. 4.A", "The four agents the chapter's takeaways name, alone: compare NoisyNets, RE3 and DIAYN with "
+                    "PPO after the dotted line."),
+    "exploration_iqm_adaptive_efficiency": (
+        "Fig. 4.3a", "Further left is faster; an interval that overlaps PPO's (black) is no evidence of a "
+                     "difference."),
+    "exploration_iqm_transfer_auc": (
+        "Fig. 4.3b", "Further right is better; an interval that overlaps PPO's (black) is no evidence of a "
+                     "difference."),
+    "exploration_probability_of_improvement": (
+        "Fig. 4.B", "A method beats PPO only where its whole interval lies right of the dotted 0.5."),
+    "exploration_performance_profiles": (
+        "Fig. 4.C", "A curve above another at every threshold τ dominates it; crossing curves rank differently "
+                    "by threshold."),
+    "worldcloner_dreamerv2_critic": (
+        "Fig. 6.A", "Compare the critic's value (right) with the return the same run achieved (left): a critic "
+                    "above the ceiling believed in returns it never got."),
+    "worldcloner_accuracy_curve": (
+        "Fig. 6.8", "Read where the error reaches zero against the dotted line, the thesis's ~2,000 steps."),
+    "worldcloner_adaptation_curves": (
+        "Figs. 6.5–6.7", "Look for WorldCloner's curve (navy, stars) reaching its old level after the dotted line "
+                         "sooner than PPO's and DreamerV2's."),
+    "worldcloner_adaptation_curves_all_runs": (
+        "Fig. 6.B", "Every run on its own line: look for runs that never learned the source task, which the IQM "
+                    "leaves out."),
+}
+
+
+def figure_caption(stem: str | None, scale: str) -> tuple[str, str] | None:
+    """``(number, sentence)`` of a chapter figure (:data:`FIGURES`) from its file stem, else ``None``."""
+    if not stem:
+        return None
+    return FIGURES.get(stem.replace(f"_{scale}_", "_"))
+
+
 # ---------------------------------------------------------------------------------------------------- writing
 def _esc(text) -> str:
     return html.escape("" if text is None else str(text))
@@ -341,9 +397,14 @@ def _book_notebook(notebook_path: Path, page: str, figure_key: str, label, figur
                         links.append(f"{{download}}`PDF <figures/{pdf.name}>`")
                     links.append(f"{{download}}`PNG <figures/{name}.png>`")
                     alt = title.replace("\n", " ").replace('"', "'")
+                    # the caption: the thesis's number and what to look for; the title is the image's alt text
+                    # (and tooltip), never repeated under it
+                    known_caption = figure_caption(stem, scale)
+                    caption = (f"**{known_caption[0]} (ours).** {known_caption[1]}" if known_caption
+                               else f"**Figure {number}.** {title}")
                     outputs.append(_md_output(
                         f":::{{figure}} figures/{name}.png\n:alt: {alt}\n:name: fig-{figure_key}-{number}\n"
-                        f":figclass: otta-figure\n\n**Figure {number}.** {title} ({', '.join(links)})\n:::\n"))
+                        f":figclass: otta-figure\n\n{caption} ({', '.join(links)})\n:::\n"))
                 else:
                     outputs.append(output)
             cell.outputs = outputs

@@ -308,7 +308,9 @@ def _visit(browser: Browser, base: str, page: str) -> dict:
         figures: [...document.querySelectorAll('figure.otta-figure')].map(f => {
                  const img = f.querySelector('img');
                  return {alt: img.alt, caption: (f.querySelector('figcaption') || {}).textContent || '',
-                         loaded: img.complete && img.naturalWidth > 0, rect: rect(img)}; }),
+                         loaded: img.complete && img.naturalWidth > 0, rect: rect(img),
+                         natural: img.naturalWidth, frame: f.parentElement.clientWidth,
+                         zoomable: img.classList.contains('otta-zoomable')}; }),
         images: [...document.querySelectorAll('article img')].map(i => i.complete && i.naturalWidth > 0),
         codeShown: [...document.querySelectorAll('.cell .cell_input')].filter(vis).length,
         codeCells: document.querySelectorAll('.cell.tag_hide-input').length,
@@ -424,10 +426,22 @@ def test_chapter_page_reads_as_a_book_chapter(site, served, browser, shots, chap
     # numbered, captioned figures with alt text, each one loaded and showing something
     figures = seen["figures"]
     assert figures and all(f["loaded"] for f in figures) and all(seen["images"])
+    numbers = []
     for number, figure in enumerate(figures, 1):
-        assert figure["caption"].strip().startswith(f"Figure {number}.") and len(figure["alt"]) > 3, figure
+        # numbered as the thesis numbers its figures, marked as ours, and a sentence of what to look for that does
+        # not repeat the plot's title (the alt text)
+        caption = " ".join(figure["caption"].split())
+        found = re.match(r"(Figs?\. " + str(chapter.number) + r"\.[0-9A-Z][0-9a-z]*(?:[–,] ?(?:\d\.)?\d+)*) \(ours\)\. (.+)",
+                         caption)
+        assert found and len(figure["alt"]) > 3, figure
+        numbers.append(found.group(1))
+        sentence = found.group(2).split(" (PDF")[0].split(" (PNG")[0]
+        assert sentence.endswith(".") and len(sentence) > 30 and figure["alt"][:40] not in sentence, figure
         rect = figure["rect"]
         assert rect["width"] > 200 and rect["height"] > 50, figure
+        # at >= 85% of its native width, or as wide as the column it is in (no native width beyond 2x the column's)
+        assert rect["width"] >= min(0.85 * figure["natural"], figure["frame"] - 40), figure
+        assert figure["natural"] <= 2 * 772 and figure["zoomable"], figure
         shot, src, full_height = browser.figure_shot(number - 1)
         spread, ink = _nonblank(shot)
         assert spread > 12 and ink > 0.02, f"{chapter.key} figure {number} looks blank ({spread:.1f}, {ink:.3f})"
@@ -436,6 +450,14 @@ def test_chapter_page_reads_as_a_book_chapter(site, served, browser, shots, chap
         source = source.resize((shot.width, round(full_height)), Image.BILINEAR).crop((0, 0, shot.width, shot.height))
         error = np.abs(np.asarray(shot.convert("L"), float) - np.asarray(source, float)).mean()
         assert error < 25, f"{chapter.key} figure {number}: the screen differs from {src} ({error:.1f} grey levels)"
+    assert len(set(numbers)) == len(numbers), numbers
+    # a click enlarges a figure to its full size over the page; Escape closes it
+    browser.evaluate("document.querySelector('figure.otta-figure img').click()")
+    big = browser.wait_for("(() => { const i = document.querySelector('.otta-lightbox img');"
+                           " return i && i.complete && i.naturalWidth ? i.getBoundingClientRect().width : 0; })()")
+    assert big and big >= min(figures[0]["natural"], WIDTH - 40) - 2, big
+    browser.evaluate("document.dispatchEvent(new KeyboardEvent('keydown', {key: 'Escape'}))")
+    assert browser.evaluate("document.querySelector('.otta-lightbox') === null")
     # wide tables scroll inside the page; the page itself never scrolls sideways at 1400 px, nor does anything on
     # it but code and tables; no line of text output is wider than the column
     assert seen["overflow"] <= 0

@@ -350,7 +350,7 @@ def curves_figure(card: Card, runs: pd.DataFrame, reps: int):
 
     base = labels().get(BASELINE, BASELINE)
     fig, axes, spare = plots.panel_grid(len(card.tasks), ncols=2, spare=len(card.tasks) % 2 == 1,
-                                        panel_size=(5.0, 3.4))
+                                        panel_size=(3.9, 3.0))
     for ax, t in zip(axes, card.tasks):
         window = min(50, last_n(t))
         grid = np.linspace(-t.template.pre_steps, t.template.post_steps, 101)
