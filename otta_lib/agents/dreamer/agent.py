@@ -281,11 +281,11 @@ class DreamerAgent:
             self._h, self._z = self.wm.rssm.initial(self.num_envs)
         self._prev = torch.zeros(self.num_envs, self.action_dim)
         self._first = np.ones(self.num_envs, dtype=bool)
-        envs = np.arange(self.num_envs)
+        envs, infos = np.arange(self.num_envs), self._reset_infos()
         rows = self.replay.add(envs, obs, np.zeros((self.num_envs, self.action_dim)), np.zeros(self.num_envs),
                                np.ones(self.num_envs, bool), np.zeros(self.num_envs, bool),
-                               self._info_values(self._reset_infos(), envs))
-        self._note_writes(rows, self._reset_infos(), envs)
+                               self._info_values(infos, envs))
+        self._note_writes(rows, infos, envs)
 
     def _reset_infos(self) -> list[dict]:
         """The infos of each sub-env's latest reset (SB3 keeps them beside the auto-reset observation)."""
@@ -329,11 +329,11 @@ class DreamerAgent:
                                   self._info_values(infos, envs))
         self._note_writes(written, infos, envs)      # a terminal row is of the episode it ends
         if dones.any():
-            done = np.flatnonzero(dones)
+            done, reset_infos = np.flatnonzero(dones), self._reset_infos()
             written = self.replay.add(done, obs[done], np.zeros((len(done), self.action_dim)), np.zeros(len(done)),
                                       np.ones(len(done), bool), np.zeros(len(done), bool),
-                                      self._info_values(self._reset_infos(), done))
-            self._note_writes(written, self._reset_infos(), done)
+                                      self._info_values(reset_infos, done))
+            self._note_writes(written, reset_infos, done)
         self._obs, self._prev, self._first = obs, action, dones
 
     def _note_writes(self, rows, infos, envs) -> None:
