@@ -76,6 +76,9 @@ QUEUES["main-backward"] = QUEUES["main"][:9][::-1]
 QUEUES["grid-first"] = ([("lr10-r32", "lava", 2), ("lr10-r32", "doorkey", 1), ("lr10-r32", "doorkey", 2),
                          ("lr10-r32", "lava", 3), ("lr10-r32", "lava", 4), ("lr10-r64", "cartpole", 0)]
                         + QUEUES["main"])
+# Session of 2026-12-24 (second): DoorKey's seeds 3 and 4 (chapters 5 and 6 run on DoorKey), then ratio 64 on cartpole.
+QUEUES["doorkey-then-cartpole"] = ([("lr10-r32", "doorkey", 3), ("lr10-r32", "doorkey", 4),
+                                    ("lr10-r64", "cartpole", 0)] + QUEUES["main"])
 
 
 class Converged(Exception):
