@@ -202,3 +202,30 @@ def test_same_spec_same_mode_record():
     a, b = train(spec, progress=False), train(spec, progress=False)
     assert a.attrs["modes"] == b.attrs["modes"]
     assert a.drop(columns="wall_s").equals(b.drop(columns="wall_s"))
+
+
+# -- a detection says what it fired on ------------------------------------------------------------------------------
+
+def test_a_detection_records_the_transition_it_fired_on_in_feature_names():
+    """An empty rule model predicts nothing: the detection names the action, the state and what changed."""
+    spec = zero_return_spec()
+    model, monitor, _ = _learn(spec, frozen_at_start=True)
+    fired = monitor.detections[0]["transition"]
+    assert fired["predicted"] is None and fired["rule_id"] is None
+    assert fired["action"] in ("left", "right", "forward", "pickup", "drop", "toggle", "done")
+    assert set(fired["state"]) == set(monitor.rules.feature_names)
+    assert set(fired["observed_change"]) <= set(monitor.rules.feature_names)
+
+
+def test_a_wrong_prediction_is_recorded_feature_by_feature():
+    """A rule that predicted the wrong effect: the record lists exactly the features that differ, both values."""
+    from otta_lib.agents.worldcloner.detection import NoveltyDetector
+    from otta_lib.agents.worldcloner.agent import WorldClonerMonitor
+    from otta_lib.agents.worldcloner.rules import RuleModel
+
+    rules = RuleModel.for_names(["agent_x", "agent_y", "agent_dir", "terminated", "reached_goal"])
+    monitor = WorldClonerMonitor(rules, WorldClonerConfig(), NoveltyDetector())
+    state, predicted, observed = np.array([1, 1, 0, 0, 0]), np.array([2, 1, 0, 0, 0]), np.array([1, 1, 0, 1, 0])
+    record = monitor._transition_record(state, 2, observed, predicted, 7)
+    assert record["action"] == "forward" and record["rule_id"] == 7 and record["predicted"] == "differs"
+    assert record["differs"] == {"agent_x": {"predicted": 2, "observed": 1}, "terminated": {"predicted": 0, "observed": 1}}

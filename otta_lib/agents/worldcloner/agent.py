@@ -35,6 +35,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from otta_lib import seeding
 from otta_lib.agents.worldcloner.detection import DEFAULT_WINDOW
 from otta_lib.agents.worldcloner.imagination import model_state
+from otta_lib.agents.worldcloner.rules import NOVGRID_ACTIONS
 
 _BUFFER_FIELDS = ("observations", "actions", "rewards", "returns", "episode_starts", "values", "log_probs",
                   "advantages")
@@ -158,8 +159,9 @@ class ModeLog:
 
 
 class DetectionLog(list):
-    """The monitor's detections (a list of ``{"env_step", "phase", "reason"}`` dicts) with its :class:`ModeLog`
-    as ``modes``, so that whoever takes the detections (the runner) also gets the mode record."""
+    """The monitor's detections (a list of ``{"env_step", "phase", "reason", "transition"}`` dicts, the last the
+    transition the detector fired on: :meth:`WorldClonerMonitor._transition_record`) with its :class:`ModeLog` as
+    ``modes``, so that whoever takes the detections (the runner) also gets the mode record."""
 
     def __init__(self, modes: ModeLog):
         super().__init__()
@@ -305,16 +307,36 @@ class WorldClonerMonitor(BaseCallback):
                 predicted, rule_id = self.rules.predict_with_rule(state, action)
                 reason = self.detector.observe(state, rule_id, predicted, next_state)
                 if reason is not None:
-                    self._on_detection(reason, info.get("phase"))
+                    self._on_detection(reason, info.get("phase"),
+                                       self._transition_record(state, action, next_state, predicted, rule_id))
                     self.rules.update(state, action, next_state)
             if self.locals["dones"][i]:
                 self.returns.append(float(self._episode_returns[i]))
                 self._episode_returns[i] = 0.0
         return True
 
-    def _on_detection(self, reason: str, phase) -> None:
-        """PostNov <- True: learn again, with imagination when there are imagined columns, until the run ends."""
-        self.detections.append({"env_step": int(self.num_timesteps), "phase": phase, "reason": reason})
+    def _transition_record(self, state, action, next_state, predicted, rule_id) -> dict:
+        """What the detector fired on, in the rules' feature names: a detection before the injection is a false
+        one, and this says which rule generalised wrongly (or which state had no rule) and on what."""
+        names = self.rules.feature_names
+        state, next_state = np.asarray(state), np.asarray(next_state)
+        record = {"action": NOVGRID_ACTIONS[int(action)], "rule_id": None if rule_id is None else int(rule_id),
+                  "state": {n: int(v) for n, v in zip(names, state)}}
+        if predicted is None:
+            record["predicted"] = None
+            record["observed_change"] = {n: int(v) for n, v, v0 in zip(names, next_state, state) if v != v0}
+        else:
+            predicted = np.asarray(predicted)
+            record["predicted"] = "differs"
+            record["differs"] = {n: {"predicted": int(p), "observed": int(o)}
+                                 for n, p, o in zip(names, predicted, next_state) if p != o}
+        return record
+
+    def _on_detection(self, reason: str, phase, transition: dict | None = None) -> None:
+        """PostNov <- True: learn again, with imagination when there are imagined columns, until the run ends.
+        ``transition`` (:meth:`_transition_record`) goes into the detection's record."""
+        self.detections.append({"env_step": int(self.num_timesteps), "phase": phase, "reason": reason,
+                                **({} if transition is None else {"transition": transition})})
         self.detector.reset()
         self.model.learning = True
         self.last_rule_change = self.num_timesteps
