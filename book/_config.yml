@@ -7,6 +7,11 @@ copyright: ""
 only_build_toc_files: true
 exclude_patterns: [_build, "**.ipynb_checkpoints"]
 
+# the bibliography (sphinxcontrib-bibtex, offline): "{cite:p}`key`" reads "[Hafner et al., 2021]" and links to the
+# key's entry on the References page (bibliography.md, written by `otta site`)
+bibtex_bibfiles: [references.bib]
+bibtex_reference_style: author_year
+
 execute:
   execute_notebooks: "off"   # the committed notebooks are already executed
 
@@ -49,9 +54,20 @@ sphinx:
     numfig: false
     nb_render_markdown_format: myst
     nb_merge_streams: true
-    # no MathJax, require.js or thebe from a CDN. The pages carry no math; a page that did would load this local
-    # stub (Sphinx adds mathjax_path only to pages with equations) and show its TeX as written
-    mathjax_path: otta-no-math.js
+    # equations: MathJax 3 from the site itself (`otta site` copies it into _static/mathjax/ from the
+    # sphinx-mathjax-offline package), never from a CDN; Sphinx adds it only to a page that has equations. No
+    # context menu: its accessibility explorer would fetch the speech rule engine's data from a CDN
+    mathjax_path: mathjax/tex-svg.js
+    mathjax3_config:
+      options: {enableMenu: false}
+    # the bibliography: author-year citations, entries as the "plain" style writes them, each with a stable id
+    # (cite-KEY) that the book's HTML tables link to
+    bibtex_reference_style: author_year
+    bibtex_default_style: otta  # "plain", each entry labelled as the text cites it (book/_ext)
+    bibtex_cite_id: "cite-{key}"
+    # search snippets come from the text index the book's extension writes (otta-search.js); Sphinx's own would
+    # fetch every result's page, which a page opened from file:// cannot do
+    html_show_search_summary: false
     nb_ipywidgets_js: {}
     html_theme_options:
       search_bar_text: "Search the book…"

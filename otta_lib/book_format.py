@@ -10,7 +10,10 @@ chapters read alike and fit the book's column (772 px) and a printed page:
   to the section that holds the evidence;
 - :func:`say`: a conclusion line as Markdown (wrapped to the column) instead of a ``print()`` line;
 - :func:`table`: a table as the book prints it (:class:`BookTable`): integers as integers, a missing value as
-  "—" or, where it means never, "never", units in the header, readable metric names, no pandas index.
+  "—" or, where it means never, "never", units in the header, readable metric names, no pandas index;
+- :func:`readable_numbers`: a number written in e-notation inside a text ("1.07e+06 vs 2.08e+06 env steps", as
+  the ledger's CSV and the thesis's tables write them) as the book writes numbers ("1,070,000 vs 2,080,000 env
+  steps"); every text on a ledger card goes through it.
 
 The statistics and verdicts themselves are computed elsewhere (:mod:`otta_lib.stats`, :mod:`otta_lib.verdicts`):
 this module only formats what they wrote. Its display objects have a deterministic plain-text ``repr``, so an
@@ -44,6 +47,7 @@ __all__ = [
     "table",
     "format_number",
     "grouped",
+    "readable_numbers",
     "NEVER",
     "display",
 ]
@@ -196,8 +200,9 @@ def ours_line(row: dict) -> str:
     [0.0155, 0.475], 5 vs 5 runs``; a claim over several tasks names each task's part."""
     name, parts = statistic_name(row), ours_parts(row)
     if len(parts) == 1 and not parts[0]["task"]:
-        return _part_text(parts[0], name)
-    return f"{name}, per task: " + "; ".join(f"{p['task'] or '?'} {_part_text(p, None)}" for p in parts)
+        return readable_numbers(_part_text(parts[0], name))
+    return readable_numbers(f"{name}, per task: "
+                            + "; ".join(f"{p['task'] or '?'} {_part_text(p, None)}" for p in parts))
 
 
 def _threshold(row: dict) -> str:
@@ -242,7 +247,7 @@ def why(row: dict) -> str:
     reason the task cannot answer (:func:`note_is_reason`), else the verdict rule's own reason
     (:mod:`otta_lib.verdicts`), read from the row's interval, threshold and runs."""
     if note_is_reason(row):
-        return _sentence(_text(row.get("note")))
+        return readable_numbers(_sentence(_text(row.get("note"))))
     verdict = _text(row.get("verdict")).lower()
     threshold = _threshold(row) or "its threshold"
     parts = ours_parts(row)
@@ -276,7 +281,7 @@ def why(row: dict) -> str:
         reason = f"verdict {verdict or 'missing'}"
     if needed and verdict in ("inconclusive", "not testable at this scale"):
         reason += f"; {needed}"
-    return _sentence(reason)
+    return readable_numbers(_sentence(reason))
 
 
 def verdict_slug(verdict: str) -> str:
@@ -297,6 +302,11 @@ def _esc(text) -> str:
     return html.escape(_text(text))
 
 
+def _card_text(text) -> str:
+    """A text of a ledger card, escaped, its numbers as the book writes them (:func:`readable_numbers`)."""
+    return html.escape(readable_numbers(_text(text)))
+
+
 def badge(verdict: str) -> str:
     return f'<span class="otta-verdict otta-verdict-{verdict_slug(verdict)}">{_esc(verdict) or "no verdict"}</span>'
 
@@ -313,21 +323,21 @@ def cards_html(rows, *, evidence=None, chapter_label: str | None = None, element
         evidence_html = (f'<p class="otta-claim-evidence">Evidence: <a href="{html.escape(link[0], quote=True)}">'
                          f"{html.escape(link[1])}</a></p>" if link else "")
         note_html = ("" if note_is_reason(row) or not row.get("note") else
-                     f'<p class="otta-claim-note"><span class="otta-claim-label">Note</span> {_esc(row["note"])}</p>')
-        measure = _esc(row.get("measure"))
+                     f'<p class="otta-claim-note"><span class="otta-claim-label">Note</span> {_card_text(row["note"])}</p>')
+        measure = _card_text(row.get("measure"))
         extra = [f"<dt>What ours measures</dt><dd>{measure}</dd>"] if measure else []
         if row.get("interval"):
-            extra.append(f"<dt>Interval</dt><dd>{_esc(row['interval'])}</dd>")
+            extra.append(f"<dt>Interval</dt><dd>{_card_text(row['interval'])}</dd>")
         if row.get("runs_needed"):
-            extra.append(f"<dt>Runs per side a decision would need</dt><dd>{_esc(row['runs_needed'])}</dd>")
+            extra.append(f"<dt>Runs per side a decision would need</dt><dd>{_card_text(row['runs_needed'])}</dd>")
         details = (f'<details class="otta-claim-details"><summary>How it is measured</summary><dl>{"".join(extra)}'
                    "</dl></details>" if extra else "")
         cards.append(
             f'<div class="otta-claim-card otta-claim-{verdict_slug(row.get("verdict", ""))}">'
             f'<div class="otta-claim-head">{badge(row.get("verdict", ""))}{chapter}{reference}</div>'
-            f'<p class="otta-claim-text">{_esc(row.get("claim"))}</p>'
+            f'<p class="otta-claim-text">{_card_text(row.get("claim"))}</p>'
             f'<div class="otta-claim-numbers">'
-            f'<div class="otta-claim-thesis"><span class="otta-claim-label">Thesis</span> {_esc(row.get("thesis")) or "—"}</div>'
+            f'<div class="otta-claim-thesis"><span class="otta-claim-label">Thesis</span> {_card_text(row.get("thesis")) or "—"}</div>'
             f'<div class="otta-claim-ours"><span class="otta-claim-label">Ours</span> {html.escape(ours_line(row))}</div>'
             f"</div>"
             f'<p class="otta-claim-why"><span class="otta-claim-label">Why</span> {html.escape(why(row))}</p>'
@@ -340,12 +350,13 @@ def cards_text(rows) -> str:
     """The cards as plain text (the notebook's text/plain output)."""
     lines = []
     for row in ledger_records(rows):
-        lines.append(f"[{row.get('verdict', '')}] {row.get('claim', '')} ({row.get('reference', '')})")
-        lines.append(f"  thesis: {row.get('thesis', '') or '—'}")
+        lines.append(f"[{row.get('verdict', '')}] {readable_numbers(row.get('claim', ''))} "
+                     f"({row.get('reference', '')})")
+        lines.append(f"  thesis: {readable_numbers(row.get('thesis', '')) or '—'}")
         lines.append(f"  ours:   {ours_line(row)}")
         lines.append(f"  why:    {why(row)}")
         if row.get("note") and not note_is_reason(row):
-            lines.append(f"  note:   {row['note']}")
+            lines.append(f"  note:   {readable_numbers(row['note'])}")
     return "\n".join(lines)
 
 
@@ -436,6 +447,27 @@ def grouped(value, *, digits: int = 3) -> str:
         return "—"
     rounded = float(f"{x:.{digits}g}")
     return f"{rounded:,.0f}" if abs(rounded) >= 1000 else f"{rounded:.{digits}g}"
+
+
+#: A number in e-notation inside a text: "1.07e+06", "2.05e4", "2.25E6" (not part of a word or of another number).
+_E_NUMBER = re.compile(r"(?<![\w.])([-+]?)(\d+(?:\.\d*)?|\.\d+)[eE]([-+]?\d+)(?![\w.])")
+
+
+def readable_numbers(text: str) -> str:
+    """``text`` with every number written in e-notation written as the book writes numbers, at the precision it
+    was written with: ``"1.07e+06 vs 2.08e+06 env steps"`` -> ``"1,070,000 vs 2,080,000 env steps"``,
+    ``"2.05e4 ± 0"`` -> ``"20,500 ± 0"``, ``"9.8e+05"`` -> ``"980,000"`` (:func:`grouped`); a number below 10⁻⁴
+    as ×10ⁿ (:func:`format_number`). Everything else in the text is kept as written."""
+
+    def number(found: re.Match) -> str:
+        sign, mantissa, exponent = found.groups()
+        value = float(f"{sign}{mantissa}e{exponent}")
+        digits = max(len(mantissa.replace(".", "").lstrip("0")), 1)  # the significant digits it was written with
+        if value != 0 and abs(value) < 1e-4:
+            return format_number(value, digits=digits)
+        return grouped(value, digits=digits)
+
+    return _E_NUMBER.sub(number, text or "")
 
 
 class BookTable:

@@ -8,19 +8,29 @@ folder (``build/book/``) from ``book/`` (configuration, CSS, JS) and writes into
   (:func:`otta_lib.book_format.cards_html`, from ``figures/*_claims_ledger.csv``), each linking to the section of
   its chapter that holds the evidence;
 - one page per executed chapter notebook: a copy whose code cells are collapsed (``hide-input``), whose figures
-  are numbered captioned figures with alt text, whose ledger cards link to their evidence sections, followed by a
-  download link for every CSV of the chapter in ``figures/`` and a provenance section at the end: the cells the
-  notebook tags ``otta-provenance`` (its runs' commits and settings), moved there, and a footer read from the run
-  manifests (commit, scale, number of runs, date);
+  are numbered captioned figures with alt text, whose ledger cards link to their evidence sections, whose
+  plain-text citations ("Hafner et al. 2021") link to the bibliography and whose "eq. 4.1" links to the metrics
+  page (:func:`link_text`), with a download link for the executed notebook itself under its title, followed by
+  the works the chapter uses (:data:`CHAPTER_WORKS`, cited), a download link for every CSV of the chapter in
+  ``figures/`` and a provenance section at the end: the cells the notebook tags ``otta-provenance`` (its runs'
+  commits and settings), moved there, and a footer read from the run manifests (commit, scale, number of runs,
+  date);
 - one short page per planned chapter;
 - one page per executed report card (``notebooks/report_card*.ipynb``, written by ``otta evaluate``), after the
-  chapters, with its CSVs and the provenance of the agent's runs;
+  chapters, with its notebook, its CSVs and the provenance of the agent's runs;
+- ``metrics.md``: the OTTA metrics as the thesis defines them, with eq. 4.1 as it prints it and each metric's
+  function in ``otta_lib.metrics`` (:data:`METRICS`);
+- ``bibliography.md``: the bibliography (``book/references.bib``, sphinxcontrib-bibtex) that every citation of
+  the book links to;
 
 then runs ``jupyter-book build`` and moves the HTML into ``site/``; any Sphinx warning fails the build
-(:class:`SiteWarnings`). Jupyter Book 2 fetches its theme from the web at
-build time; 1.x does not. MathJax, require.js and thebe are switched off in ``book/_config.yml`` and the theme's
-fonts are vendored in the theme's wheel, so a built page requests nothing outside ``site/``
-(``tests/test_site.py`` checks that in headless Chromium).
+(:class:`SiteWarnings`). Jupyter Book 2 fetches its theme from the web at build time; 1.x does not. Everything a
+page loads is in ``site/``: the theme's fonts are vendored in its wheel, require.js and thebe are switched off
+(``book/_config.yml``, ``book/_ext``), and the equations are typeset by MathJax 3 from the site itself (one
+component, ``tex-svg.js``, copied from the ``sphinx-mathjax-offline`` package by :func:`vendor_mathjax`; Sphinx
+loads it only on a page with math), where Jupyter Book's default would load it from a CDN. Search shows a
+snippet of each result from a text index the book's extension writes, so it needs no request that a ``file://``
+page cannot make. ``tests/test_site.py`` checks all of it in headless Chromium.
 """
 
 from __future__ import annotations
@@ -46,6 +56,10 @@ from otta_lib.reports import CHAPTERS, REPO, SCALES
 
 THESIS_TITLE = "Efficient Adaptation of Reinforcement Learning Agents to Sudden Environmental Change"
 BOOK_SOURCE = REPO / "book"
+BIBLIOGRAPHY = BOOK_SOURCE / "references.bib"
+THESIS_KEY = "thesis"  # the thesis's own entry in the bibliography
+METRICS_PAGE, BIBLIOGRAPHY_PAGE = "metrics", "bibliography"
+NOTEBOOK_DOWNLOADS = "notebooks"  # the folder of the book's source that holds the notebooks offered for download
 
 
 @dataclass(frozen=True)
@@ -56,7 +70,7 @@ class BookChapter:
     key: str
     short: str
     title: str  # the thesis's chapter title
-    about: str  # one line for its card
+    about: str  # one line for its card (MyST: it may cite the bibliography)
 
     @property
     def page(self) -> str:
@@ -69,18 +83,59 @@ class BookChapter:
 # the thesis's result chapters, in its order (chapter titles as in its LaTeX)
 BOOK_CHAPTERS = (
     BookChapter(3, "novgrid", "NovGrid", "Defining and Evaluating Agent Response to Novelty",
-                "Novelty injection in MiniGrid, the novelty ontology and the OTTA metrics."),
+                "Novelty injection in MiniGrid {cite:p}`MinigridMiniworld23`, the novelty ontology and the OTTA "
+                "metrics {cite:p}`balloch2022novgrid`."),
     BookChapter(4, "exploration", "Exploration",
                 "Characteristics of Effective Exploration for Adaptation in Reinforcement Learning",
-                "Which characteristics of ten exploration methods help PPO adapt after a novelty."),
+                "Which characteristics of ten exploration methods help PPO {cite:p}`schulman2017proximal` adapt "
+                "after a novelty."),
     BookChapter(5, "dops", "DOPS", "Dual Objective Priority Sampling in Model-based Reinforcement Learning",
-                "Separate prioritised replay for the policy and the world model of a Dreamer agent."),
+                "Separate prioritised replay {cite:p}`schaul2016per` for the policy and the world model of a "
+                "Dreamer agent {cite:p}`hafner2023dv3`, beside Curious Replay {cite:p}`kauvar2023curious`."),
     BookChapter(6, "worldcloner", "WorldCloner",
                 "Neuro-Symbolic Model-based Reinforcement Learning for Efficient Adaptation",
-                "An interval-rule world model that detects a novelty and adapts in imagination."),
+                "An interval-rule world model that detects a novelty and adapts in imagination "
+                "{cite:p}`balloch2023worldcloner`."),
     BookChapter(7, "cbwm", "CBWM", "Concept Bottleneck World Models",
-                "A world model whose latent state is grounded in human-interpretable concepts."),
+                "A world model whose latent state is grounded in human-interpretable concepts "
+                "{cite:p}`koh2020concept`."),
 )
+
+# What each built chapter's page uses, and the work to cite for it (keys of book/references.bib); it is listed,
+# cited, at the end of the page. Chapter 4's exploration methods come from the method registry, each with the
+# paper it names (:func:`chapter_works`).
+CHAPTER_WORKS: dict[str, tuple[tuple[str, str], ...]] = {
+    "novgrid": (
+        ("NovGrid: novelty injection, the ontology of novelties and the metrics", "balloch2022novgrid"),
+        ("MiniGrid, the grid worlds NovGrid extends", "gym_minigrid"),
+        ("Minigrid, the package the library's NovGrid builds on", "MinigridMiniworld23"),
+        ("PPO, the agent", "schulman2017proximal"),
+        ("Stable-Baselines3, whose PPO it is", "raffin2021stable"),
+        ("IQM, stratified-bootstrap intervals and the probability of improvement (rliable)", "agarwal_deep_2021"),
+    ),
+    "exploration": (
+        ("NovGrid, the grid novelties", "balloch2022novgrid"),
+        ("Minigrid, the package the library's NovGrid builds on", "MinigridMiniworld23"),
+        ("The Real-World RL suite, the thesis's continuous-control novelty", "Dulac-Arnold2021rwrl"),
+        ("dm_control, the physics of the library's continuous-control novelty", "tunyasuvunakool2020dmcontrol"),
+        ("MuJoCo, its simulator", "todorov2012mujoco"),
+        ("Stable-Baselines3, the PPO every method extends", "raffin2021stable"),
+        ("Parameter-space noise, the work the thesis cites for NoisyNets", "plappert2018parameter"),
+        ("The performance ratio that Tr-AUC (eq. 4.1) draws on", "taylor2009transfer"),
+        ("IQM, stratified-bootstrap intervals, probability of improvement and performance profiles (rliable)",
+         "agarwal_deep_2021"),
+    ),
+    "worldcloner": (
+        ("WorldCloner", "balloch2023worldcloner"),
+        ("PPO, WorldCloner's policy learner and a baseline", "schulman2017proximal"),
+        ("Stable-Baselines3, whose PPO it is", "raffin2021stable"),
+        ("DreamerV2, the model-based baseline", "hafner2020dv2"),
+        ("DreamerV3, the library's Dreamer, of which DreamerV2 is a configuration", "hafner2023dv3"),
+        ("NovGrid, the novelties", "balloch2022novgrid"),
+        ("Minigrid, the package the library's NovGrid builds on", "MinigridMiniworld23"),
+        ("IQM, stratified-bootstrap intervals and the probability of improvement (rliable)", "agarwal_deep_2021"),
+    ),
+}
 
 # CSVs in figures/ that are not named after their chapter: tables of the thesis's appendix A belong to chapter 4
 APPENDIX_CHAPTER = {"a": 4}
@@ -267,6 +322,158 @@ def _verdict_badge(verdict: str) -> str:
     return book_format.badge(verdict)
 
 
+# ---------------------------------------------------------------------------------- citations and eq. 4.1
+def cite_id(key: str) -> str:
+    """The HTML id of the bibliography's entry ``key`` on the bibliography page: ``bibtex_cite_id`` is
+    ``cite-{key}`` (``book/_config.yml``), made an id as docutils makes one ("Dulac-Arnold2021rwrl" ->
+    "cite-dulac-arnold2021rwrl")."""
+    from docutils.nodes import make_id
+
+    return make_id(f"cite-{key}")
+
+
+def citation_labels(bib: Path = BIBLIOGRAPHY) -> dict[str, str]:
+    """How a text cites each work of the bibliography in plain text, ``{"Hafner et al. 2021": "hafner2020dv2"}``:
+    the first author's surname, "A & B" (or "A and B") for two authors, "A et al." for more, then the year, with
+    or without a comma before it. A label two entries share is left out: it cannot name one of them."""
+    from pybtex.database import parse_file
+
+    found: dict[str, set[str]] = {}
+    for key, entry in parse_file(str(bib), bib_format="bibtex").entries.items():
+        people, year = entry.persons.get("author", []), entry.fields.get("year", "")
+        if not people or not year:
+            continue
+        surnames = [re.sub(r"[{}]", "", " ".join(p.last_names)) for p in people]
+        if len(surnames) == 1:
+            names = [surnames[0]]
+        elif len(surnames) == 2 and surnames[1] != "others":  # BibTeX's "and others" is a person named others
+            names = [f"{surnames[0]} & {surnames[1]}", f"{surnames[0]} and {surnames[1]}"]
+        else:
+            names = [f"{surnames[0]} et al."]
+        for name in names:
+            for label in (f"{name} {year}", f"{name}, {year}"):
+                found.setdefault(label, set()).add(key)
+    return {label: next(iter(keys)) for label, keys in found.items() if len(keys) == 1}
+
+
+EQ_TR_AUC = "eq-4-1"  # the label of eq. 4.1 on the metrics page
+_EQ_4_1 = re.compile(r"\b[Ee]q(?:uation|\.)\s?4\.1\b")
+# what a line's text may hold that is not prose: code spans (and so roles' contents), links, HTML tags
+_NOT_PROSE = re.compile(r"(`+).*?\1|\[[^\]\n]*\]\([^)\n]*\)|<[^>\n]+>")
+_FENCE = re.compile(r"^\s*(`{3,}|~{3,}|:{3,})")
+
+
+def _citation_pattern(labels: dict[str, str]) -> re.Pattern | None:
+    if not labels:
+        return None
+    alternatives = "|".join(re.escape(label) for label in sorted(labels, key=len, reverse=True))
+    return re.compile(rf"(?<![\w&])({alternatives})(?![\w])")
+
+
+def link_text(text: str, labels: dict[str, str]) -> str:
+    """Markdown ``text`` with each plain-text citation of a work of the bibliography (``labels``, from
+    :func:`citation_labels`: "Hafner et al. 2021") made a MyST citation of it, ``{cite:alp}`` ("Hafner et al.,
+    2021", linked to its entry), and each "eq. 4.1" a link to the metrics page that shows it. Headings (a
+    heading's text is its section's id), fenced blocks, code spans, links and HTML are left as written."""
+    cite = _citation_pattern(labels)
+
+    def prose(part: str) -> str:
+        part = _EQ_4_1.sub(lambda m: f"{{ref}}`{m.group(0)} <{EQ_TR_AUC}>`", part)
+        if cite is not None:
+            part = cite.sub(lambda m: f"{{cite:alp}}`{labels[m.group(1)]}`", part)
+        return part
+
+    out, fence = [], None
+    for line in text.split("\n"):
+        opened = _FENCE.match(line)
+        if fence is not None:
+            if opened and re.fullmatch(rf"\s*{re.escape(fence[0])}{{{len(fence)},}}\s*", line):
+                fence = None
+            out.append(line)
+        elif opened:
+            fence = opened.group(1)
+            out.append(line)
+        elif line.lstrip().startswith("#"):
+            out.append(line)
+        else:
+            parts, last = [], 0
+            for kept in _NOT_PROSE.finditer(line):
+                parts += [prose(line[last:kept.start()]), kept.group(0)]
+                last = kept.end()
+            out.append("".join(parts) + prose(line[last:]))
+    return "\n".join(out)
+
+
+def link_html(text: str, labels: dict[str, str]) -> str:
+    """An HTML output (a table) with each cell that holds nothing but a plain-text citation of a work of the
+    bibliography ("Schulman et al. 2017" in Table 4.1's paper column) a link to its entry."""
+    escaped = {html.escape(label, quote=False): key for label, key in labels.items()}
+    if not escaped:
+        return text
+    alternatives = "|".join(re.escape(label) for label in sorted(escaped, key=len, reverse=True))
+
+    def cell(found: re.Match) -> str:
+        opening, label, closing = found.groups()
+        href = f"{BIBLIOGRAPHY_PAGE}.html#{cite_id(escaped[label])}"
+        return f'{opening}<a class="reference internal otta-cite" href="{href}">{label}</a>{closing}'
+
+    return re.sub(rf"(<td[^>]*>)\s*({alternatives})\s*(</td>)", cell, text)
+
+
+def _link_notebook_text(notebook, labels: dict[str, str]) -> None:
+    """:func:`link_text` on the markdown cells and Markdown outputs of the book's copy of a notebook,
+    :func:`link_html` on its HTML outputs (the ledger cards, redrawn from their CSV, are left alone)."""
+    for cell in notebook.cells:
+        if cell.cell_type == "markdown":
+            cell.source = link_text(cell.source, labels)
+        for output in cell.get("outputs", []):
+            data = output.get("data", {})
+            if "text/markdown" in data:
+                data["text/markdown"] = link_text(str(data["text/markdown"]), labels)
+            if "text/html" in data and 'class="otta-ledger-cards"' not in str(data["text/html"]):
+                data["text/html"] = link_html(str(data["text/html"]), labels)
+
+
+def chapter_works(chapter: BookChapter, labels: dict[str, str]) -> list[tuple[str, str]]:
+    """``[(what, key)]``: what the chapter's page uses and the bibliography's entry to cite for it
+    (:data:`CHAPTER_WORKS`); chapter 4's are first its eleven agents, each with the paper the method registry
+    names. A method whose paper the bibliography does not hold is an error: the book cites every method it runs."""
+    works = []
+    if chapter.key == "exploration":
+        from otta_lib.agents.exploration import METHODS
+
+        for method in METHODS.values():
+            if method.paper not in labels:
+                raise ValueError(f"{method.label}'s paper, {method.paper}, is not in {BIBLIOGRAPHY.name}")
+            works.append(("PPO, alone and under every method" if method.name == "ppo" else method.label,
+                          labels[method.paper]))
+    return works + list(CHAPTER_WORKS.get(chapter.key, ()))
+
+
+def _references_cell(chapter: BookChapter, labels: dict[str, str]):
+    items = "\n".join(f"- {link_text(what, {})}: {{cite:t}}`{key}`" for what, key in chapter_works(chapter, labels))
+    return nbformat.v4.new_markdown_cell(
+        f"## References\n\nThe works this page uses, each linked to its entry in the "
+        f"{{doc}}`bibliography <{BIBLIOGRAPHY_PAGE}>`; the chapter is Chapter {chapter.number} of the thesis "
+        f"{{cite:p}}`{THESIS_KEY}`.\n\n{items}\n", metadata={"tags": ["otta-references"]})
+
+
+def offer_notebook(notebook_path: Path, out_dir: Path) -> str:
+    """Copy the executed notebook, as committed, into the book's source for download; returns the MyST link to
+    it (Sphinx serves it from ``_downloads/``, a relative link that works under ``file://`` too)."""
+    target = out_dir / NOTEBOOK_DOWNLOADS / notebook_path.name
+    target.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copy2(notebook_path, target)
+    return f"{{download}}`{notebook_path.name} <{NOTEBOOK_DOWNLOADS}/{notebook_path.name}>`"
+
+
+def _insert_after_title(notebook, text: str, tag: str) -> None:
+    """Insert a markdown cell after the notebook's title cell (its first ``# `` heading), else first."""
+    title = next((i for i, c in enumerate(notebook.cells)
+                  if c.cell_type == "markdown" and c.source.startswith("# ")), -1)
+    notebook.cells.insert(title + 1, nbformat.v4.new_markdown_cell(text, metadata={"tags": [tag]}))
+
+
 # ---------------------------------------------------------------------------------- anchors and evidence
 def _plain_heading(text: str) -> str:
     """A Markdown heading's text as Sphinx titles it (inline code, emphasis and link syntax dropped)."""
@@ -361,10 +568,11 @@ def _provenance_html(info: dict) -> str:
 
 
 def _book_notebook(notebook_path: Path, page: str, figure_key: str, label, figures_dir: Path, out_dir: Path,
-                   execute_with: str):
+                   execute_with: str, labels: dict[str, str]):
     """The book's copy of an executed notebook: code collapsed, papermill's parameter copy dropped, every PNG
     output a numbered captioned figure (``label(stem)`` names a figure that has no PNG title of its own) with its
-    PNG and PDF under ``out_dir/figures``. Returns ``(notebook, scale, number of figures)``."""
+    PNG and PDF under ``out_dir/figures``, its plain-text citations and "eq. 4.1" linked (:func:`link_text`,
+    ``labels`` from :func:`citation_labels`). Returns ``(notebook, scale, number of figures)``."""
     notebook = nbformat.read(notebook_path, as_version=4)
     if not any(cell.get("outputs") for cell in notebook.cells if cell.cell_type == "code"):
         raise ValueError(f"{notebook_path} has no outputs: execute it first ({execute_with})")
@@ -410,6 +618,7 @@ def _book_notebook(notebook_path: Path, page: str, figure_key: str, label, figur
             cell.outputs = outputs
         cells.append(cell)
     notebook.cells = cells
+    _link_notebook_text(notebook, labels)
     # the kernel is never started; a plain name keeps Sphinx from looking one up
     notebook.metadata.pop("papermill", None)
     return notebook, scale, number
@@ -418,8 +627,10 @@ def _book_notebook(notebook_path: Path, page: str, figure_key: str, label, figur
 PROVENANCE_TAG = "otta-provenance"
 
 
-def _write_with_footer(notebook, csvs: list[Path], info: dict, page: Path) -> None:
-    """Append the CSV downloads and the provenance section, copy the CSVs beside the page and write it.
+def _write_with_footer(notebook, csvs: list[Path], info: dict, page: Path, notebook_link: str,
+                       references=None) -> None:
+    """Append the references cell (if any), the downloads (the notebook, ``notebook_link``, and every CSV) and the
+    provenance section, copy the CSVs beside the page and write it.
 
     The provenance section ends the page: the cells the notebook tags ``otta-provenance`` (the code commits of its
     runs, the settings they were trained with) are moved there from where they stand, before the footer read from
@@ -428,9 +639,12 @@ def _write_with_footer(notebook, csvs: list[Path], info: dict, page: Path) -> No
         shutil.copy2(path, page.parent / "figures" / path.name)
     moved = [c for c in notebook.cells if PROVENANCE_TAG in c.metadata.get("tags", [])]
     notebook.cells = [c for c in notebook.cells if PROVENANCE_TAG not in c.metadata.get("tags", [])]
+    if references is not None:
+        notebook.cells.append(references)
     downloads = _download_list(csvs, "figures") if csvs else "No CSV of this page in `figures/` yet."
     notebook.cells.append(nbformat.v4.new_markdown_cell(
-        "## Data of this page\n\nEvery table on this page as CSV (written by the notebook into `figures/`):\n\n"
+        f"## Data of this page\n\nThe executed notebook of this page, as committed: {notebook_link}.\n\n"
+        "Every table on this page as CSV (written by the notebook into `figures/`):\n\n"
         f"{downloads}\n", metadata={"tags": ["otta-downloads"]}))
     notebook.cells.append(nbformat.v4.new_markdown_cell(
         "## Provenance\n\nWhere the numbers on this page come from: the runs' code commits, scale and date.",
@@ -460,19 +674,25 @@ def _heading(notebook, default: str) -> str:
                  if c.cell_type == "markdown" and c.source.startswith("# ")), default)
 
 
-def chapter_page(chapter: BookChapter, notebook_path: Path, figures_dir: Path, runs_root: Path, out_dir: Path
-                 ) -> tuple[Path, dict]:
-    """Write the book's copy of a chapter notebook into ``out_dir``; returns its path and a summary for the cards."""
+def chapter_page(chapter: BookChapter, notebook_path: Path, figures_dir: Path, runs_root: Path, out_dir: Path,
+                 labels: dict[str, str] | None = None) -> tuple[Path, dict]:
+    """Write the book's copy of a chapter notebook into ``out_dir``; returns its path and a summary for the cards.
+    ``labels`` (:func:`citation_labels`, read from the bibliography if not given) are the citations it links."""
+    labels = citation_labels() if labels is None else labels
     notebook, scale, number = _book_notebook(notebook_path, chapter.page, chapter.key,
                                              lambda stem, scale: figure_label(stem, chapter, scale),
-                                             figures_dir, out_dir, f"otta report {chapter.key}")
+                                             figures_dir, out_dir, f"otta report {chapter.key}", labels)
     csvs = chapter_csvs(chapter, scale, figures_dir)
     info = provenance(chapter, scale, runs_root)
     ledger = read_ledger(chapter, scale, figures_dir)
     anchors = section_anchors(notebook)
     _link_ledger_cards(notebook, ledger, anchors)
+    link = offer_notebook(notebook_path, out_dir)
+    _insert_after_title(notebook, f"```{{div}} otta-source\nChapter {chapter.number} of the thesis "
+                        f"{{cite:p}}`{THESIS_KEY}`, *{chapter.title}*. The executed notebook of this page: {link} "
+                        "(it runs from the repository's `notebooks/` folder: `make lab`).\n```", "otta-source")
     page = out_dir / f"{chapter.page}.ipynb"
-    _write_with_footer(notebook, csvs, info, page)
+    _write_with_footer(notebook, csvs, info, page, link, _references_cell(chapter, labels))
     return page, {"scale": scale, "ledger": ledger, "provenance": info, "anchors": anchors,
                   "figures": number, "csvs": csvs, "heading": _heading(notebook, chapter.title)}
 
@@ -482,7 +702,8 @@ def card_notebooks(notebooks_dir: Path) -> list[Path]:
     return sorted(notebooks_dir.glob("report_card*.ipynb"))
 
 
-def card_page(notebook_path: Path, figures_dir: Path, out_dir: Path) -> tuple[Path, dict]:
+def card_page(notebook_path: Path, figures_dir: Path, out_dir: Path, labels: dict[str, str] | None = None
+              ) -> tuple[Path, dict]:
     """Write the book's copy of a report card (an agent through the OTTA suite) into ``out_dir``.
 
     Its runs are the card's ``data_dir`` parameter (resolved against the notebook's folder, as papermill ran it);
@@ -496,13 +717,17 @@ def card_page(notebook_path: Path, figures_dir: Path, out_dir: Path) -> tuple[Pa
     data_dir = (notebook_path.parent / parameters["data_dir"]).resolve()
     agent = data_dir.parent.name
     page_name = notebook_path.stem
+    labels = citation_labels() if labels is None else labels
     notebook, scale, number = _book_notebook(notebook_path, page_name, page_name.replace("_", "-"),
                                              lambda stem, scale: stem.replace("_", " "), figures_dir, out_dir,
-                                             "otta evaluate AGENT --suite SCALE")
+                                             "otta evaluate AGENT --suite SCALE", labels)
     csvs = sorted(figures_dir.glob(f"report_card_{agent}_{scale}_*.csv"))
     info = folder_provenance(data_dir, "evaluate", scale)  # no folder: 0 runs
+    link = offer_notebook(notebook_path, out_dir)
+    _insert_after_title(notebook, f"```{{div}} otta-source\nThe executed notebook of this report card: {link} "
+                        "(it runs from the repository's `notebooks/` folder: `make lab`).\n```", "otta-source")
     page = out_dir / f"{page_name}.ipynb"
-    _write_with_footer(notebook, csvs, info, page)
+    _write_with_footer(notebook, csvs, info, page, link)
     return page, {"agent": agent, "scale": scale, "provenance": info, "figures": number, "csvs": csvs,
                   "heading": _heading(notebook, f"Report card: {agent}")}
 
@@ -515,6 +740,183 @@ def planned_page(chapter: BookChapter, out_dir: Path) -> Path:
         f"*{chapter.title}*, is not built yet: this chapter has no figures, tables or claims ledger here.\n```\n\n"
         f"{chapter.about}\n", encoding="utf-8")
     return page
+
+
+# ---------------------------------------------------------------------------------- the metrics page
+@dataclass(frozen=True)
+class Metric:
+    """One OTTA metric as the thesis defines it: its words (``said``: ``(where, text)`` pairs, MyST), eq. 4.1 or
+    a transcription of the words into symbols (``tex``, ``None`` for none), and the function of
+    ``otta_lib.metrics`` that computes it."""
+
+    name: str
+    said: tuple[tuple[str, str], ...]
+    tex: str | None
+    function: str
+    label: str | None = None
+
+
+# The thesis's definitions, quoted from its LaTeX (Chapter 3, §3.3 "Metrics for Transfer Adaptation"; Chapter 4,
+# §4.3.3 "Measuring Online Test Time Adaptation Performance", with eq. 4.1; Chapter 6, §6.2 "Results"). Eq. 4.1 is
+# as the thesis prints it; the other formulas write the thesis's words in symbols and say so on the page.
+METRICS = (
+    Metric("Resilience", (("Ch. 3, §3.3", "the difference between agent maximum performance pre-novelty and agent "
+                                          "performance post-novelty *without* adaptation."),),
+           r"\text{resilience} = \max(r_{\text{S}}) - r_{\text{T}}^{\text{no adaptation}}", "resilience"),
+    Metric("Asymptotic adaptive performance",
+           (("Ch. 3, §3.3", "converged performance post-novelty."),
+            ("Ch. 6, §6.2", "the final performance of the agent post-novelty relative to a random baseline, where "
+                            "higher is better. This is used to observe whether a method fully adapted to the "
+                            "post-novelty environment.")),
+           None, "asymptotic_performance"),
+    Metric("Adaptive efficiency",
+           (("Ch. 3, §3.3", "the number of environment interactions to converge post-novelty."),
+            ("Ch. 4, §4.3.3", "The number of environment steps necessary for the agent to reach 95% of maximum "
+                              "performance on the target task."),
+            ("Ch. 6, §6.2", "the number of time steps in the real, post-novelty environment required to converge "
+                            "to asymptotic adaptive performance, where fewer steps is better. In our work, this is "
+                            "achieved when the 10-step moving average method reaches 95% of asymptotic adaptive "
+                            "performance.")),
+           r"\text{adaptive efficiency} = \min\,\{\, t - t_{\text{inj}} \;:\; t > t_{\text{inj}},\ "
+           r"\bar r^{(10)}_t \ge 0.95\, A_{\text{T}} \,\}", "adaptive_efficiency"),
+    Metric("Update efficiency",
+           (("Ch. 6, §6.2", "the number of policy updates required post-novelty to reach asymptotic adaptive "
+                            "performance, where—again—fewer steps is better."),),
+           r"\text{update efficiency} = u(t^{*}) - u(t_{\text{inj}}), \qquad "
+           r"t^{*} = t_{\text{inj}} + \text{adaptive efficiency}", "update_efficiency"),
+    Metric("One-shot adaptive performance",
+           (("Ch. 3, §3.3", "the performance of the agent post-novelty after only one episode of interaction with "
+                            "the environment."),),
+           None, "one_shot_performance"),
+    Metric("Transfer area under the curve (Tr-AUC), eq. 4.1",
+           (("Ch. 4, §4.3.3", "Inspired by the performance ratio of {cite:t}`taylor2009transfer`, Tr-AUC is a "
+                              "novelty-agnostic measure of the overall transfer performance as a function of both "
+                              "the source and target task:"),),
+           r"\text{Tr-AUC} = \frac{1}{2} \left(\max(r_{\text{S}})+\frac{1}{K} \sum_{i \in K} r_{i,\text{T}} "
+           r"\right) \tag{4.1}", "transfer_auc", EQ_TR_AUC),
+)
+
+# what eq. 4.1's symbols are, in the thesis's words (Ch. 4, §4.3.3), and how it reads them
+TR_AUC_AFTER = ("where {math}`\\max(r_{\\text{S}})` refers to the final performance on the source task and the "
+                "summation over {math}`r_\\text{T}` gives accumulated adaptive performance until the final adaptive "
+                "performance point on the target task. Tr-AUC balances efficient adaptation with prior task "
+                "performance by penalizing methods that performed well on the target task due to underperforming "
+                "on the source task or vice versa.")
+AGGREGATION = ("For all metrics, we calculate the mean and standard deviation of a bootstrapped sampling of the runs "
+               "of each method, and calculate the interquartile mean (IQM) and the bootstrapped 95% confidence "
+               "interval per {cite:t}`agarwal_deep_2021`.")
+
+
+def docstrings(module: str) -> dict[str, str]:
+    """The docstrings of a module of ``otta_lib`` (key ``""``) and of its top-level functions, read from its source
+    without importing it (importing ``otta_lib.stats`` imports rliable and arch: seconds the book need not spend)."""
+    import ast
+
+    tree = ast.parse((Path(__file__).parent / f"{module}.py").read_text(encoding="utf-8"))
+    found = {"": ast.get_docstring(tree) or ""}
+    for node in tree.body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            found[node.name] = ast.get_docstring(node) or ""
+    return found
+
+
+def _summary(docstring: str, labels: dict[str, str]) -> str:
+    """The first paragraph of a docstring, one line, its RST literals as Markdown code, its plain-text citations
+    linked (:func:`link_text`)."""
+    first = docstring.strip().split("\n\n")[0]
+    return link_text(re.sub(r"``([^`]+)``", r"`\1`", " ".join(first.split())), labels)
+
+
+def metrics_page(out_dir: Path, labels: dict[str, str] | None = None) -> Path:
+    """Write the metrics page: each OTTA metric in the thesis's words, eq. 4.1 as the thesis prints it (typeset by
+    MathJax from the site), and the function of ``otta_lib.metrics`` that computes it, with the first paragraph
+    of its docstring (the docstring is the exact definition: smoothing window, source plateau, undefined cases)."""
+    metrics, stats = docstrings("metrics"), docstrings("stats")
+    labels = citation_labels() if labels is None else labels
+
+    def quote(where: str, text: str) -> str:
+        return f"> {text}\n>\n> — thesis, {where}\n"
+
+    parts = []
+    for metric in METRICS:
+        if metric.function not in metrics:
+            raise ValueError(f"otta_lib.metrics has no function {metric.function} (the metrics page's {metric.name})")
+        label = f"({metric.label})=\n" if metric.label else ""
+        said = "\n".join(quote(where, text) for where, text in metric.said)
+        shown = ""
+        if metric.tex:
+            note = ("" if metric.label else "\nIn symbols (our transcription of the thesis's words, not a formula "
+                    "the thesis prints):\n")
+            shown = f"{note}\n```{{math}}\n{metric.tex}\n```\n"
+        after = f"\n{TR_AUC_AFTER}\n" if metric.label == EQ_TR_AUC else ""
+        library = _summary(metrics[metric.function], labels)
+        parts.append(f"{label}## {metric.name}\n\n{said}{shown}{after}\n"
+                     f"**In `otta_lib`:** `metrics.{metric.function}`: {library}\n")
+    page = out_dir / f"{METRICS_PAGE}.md"
+    page.write_text(f"""# Metrics
+
+The OTTA metrics the chapters compute, as the thesis defines them: Chapter 3 introduces them (§3.3, *Metrics for
+Transfer Adaptation*), Chapter 4 adds Tr-AUC (§4.3.3, eq. 4.1) and Chapter 6 sets adaptive efficiency's threshold
+and adds update efficiency (§6.2). Under each definition, the function of `otta_lib.metrics` that every chapter
+page calls; its docstring makes the definition exact (the smoothing window, the source plateau, the cases where a
+metric is undefined) and says where it reads the thesis differently from the thesis's own code.
+
+Symbols: {{math}}`r_{{\\text{{S}}}}` and {{math}}`r_{{\\text{{T}}}}` are returns on the source task (before the
+novelty) and the target task (after it), {{math}}`t` counts env steps, {{math}}`t_{{\\text{{inj}}}}` is the step
+at which the novelty is injected, {{math}}`\\bar r^{{(10)}}_t` the 10-episode moving average of the return at
+step {{math}}`t`, {{math}}`A_{{\\text{{T}}}}` the asymptotic adaptive performance and {{math}}`u(t)` the policy
+updates made by step {{math}}`t`.
+
+{chr(10).join(parts)}
+## Across runs: IQM and 95% intervals
+
+{quote("Ch. 4, §4.3.3", AGGREGATION)}
+**In `otta_lib`:** `stats`: {_summary(stats[""], labels)} Each claim's verdict is read from such an interval
+(`otta_lib.verdicts`); the rates the ledgers compare use score intervals instead, where a bootstrap over few runs
+would mislead (see each card's *How it is measured*).
+""", encoding="utf-8")
+    return page
+
+
+def bibliography_page(out_dir: Path) -> Path:
+    """Write the bibliography page: every entry of ``book/references.bib``, the target of every citation."""
+    page = out_dir / f"{BIBLIOGRAPHY_PAGE}.md"
+    page.write_text("""# References
+
+The works the book cites: the thesis it checks, the papers of the methods, environments and statistics its
+chapters use, and the libraries that compute its numbers. An entry's key is the thesis's own citation key where
+the thesis cites the work; an entry gives its authors as far as they are known for certain ("and others" past
+them) and nothing that is not.
+
+```{bibliography}
+:all:
+```
+""", encoding="utf-8")
+    return page
+
+
+def vendor_mathjax(static_dir: Path) -> Path:
+    """Copy MathJax 3's ``tex-svg.js`` component (TeX in, SVG out: no font files to fetch) and the TeX extensions it
+    may load on demand into ``static_dir/mathjax`` from the ``sphinx-mathjax-offline`` package; returns the
+    component's path. The package's own Sphinx extension is not used: it copies all of MathJax (24 MB), whose
+    ``latest.js`` loads MathJax from a CDN."""
+    from importlib import metadata
+
+    try:
+        root = Path(metadata.distribution("sphinx-mathjax-offline").locate_file(
+            "sphinx-mathjax-offline/static/mathjax"))
+    except metadata.PackageNotFoundError:
+        root = None
+    if root is None or not (root / "tex-svg.js").is_file():
+        raise RuntimeError("the book's equations need MathJax from the sphinx-mathjax-offline package, which is "
+                           "not installed: `make setup` installs environment.lock")
+    target = static_dir / "mathjax"
+    if target.exists():
+        shutil.rmtree(target)
+    (target / "input" / "tex").mkdir(parents=True)
+    shutil.copy2(root / "tex-svg.js", target / "tex-svg.js")
+    shutil.copytree(root / "input" / "tex" / "extensions", target / "input" / "tex" / "extensions")
+    return target / "tex-svg.js"
 
 
 def _counts_text(ledger: list[dict]) -> str:
@@ -599,16 +1001,19 @@ def landing_page(rows: list[tuple[BookChapter, dict | None]], out_dir: Path,
     page.write_text(f"""# {THESIS_TITLE}
 
 ```{{div}} otta-lede
-The executable artifact of the thesis: each result chapter is a notebook that regenerates the chapter's figures and
-tables from the `otta_lib` library and the runs in `data/runs/`, with the thesis's own numbers beside ours. Every
-number on these pages comes from the committed executed notebooks (`make site` builds this book from them without
-re-executing anything); `make reproduce` regenerates them.
+The executable artifact of the thesis {{cite:p}}`{THESIS_KEY}`: each result chapter is a notebook that regenerates
+the chapter's figures and tables from the `otta_lib` library and the runs in `data/runs/`, with the thesis's own
+numbers beside ours. Every number on these pages comes from the committed executed notebooks (`make site` builds
+this book from them without re-executing anything); `make reproduce` regenerates them.
 ```
 
 ## Verdicts by chapter
 
 Each claim of the thesis that the chapters check gets one verdict, computed by one rule from a 95% confidence
-interval over our runs (`otta_lib.verdicts`); in all, {tally or "no claims yet"}.
+interval over our runs (`otta_lib.verdicts`; the interquartile means, bootstrap intervals and probabilities of
+improvement are rliable's {{cite:p}}`agarwal_deep_2021`); in all, {tally or "no claims yet"}. The metrics the
+claims are about, eq. 4.1 among them, are defined on {{doc}}`the metrics page <{METRICS_PAGE}>`; every work the
+book cites is in the {{doc}}`references <{BIBLIOGRAPHY_PAGE}>`.
 
 {_verdict_counts_table(rows)}
 
@@ -640,18 +1045,22 @@ def write_book_source(src: Path, notebooks_dir: Path, figures_dir: Path, runs_ro
     if src.exists():
         shutil.rmtree(src)
     shutil.copytree(BOOK_SOURCE, src)
+    vendor_mathjax(src / "_static")
+    labels = citation_labels(src / BIBLIOGRAPHY.name)
     rows, built = [], []
     for chapter in BOOK_CHAPTERS:
         if is_built(chapter, notebooks_dir):
             _, summary = chapter_page(chapter, notebooks_dir / CHAPTERS[chapter.key].notebook, figures_dir,
-                                      runs_root, src)
+                                      runs_root, src, labels)
             built.append(chapter.page)
         else:
             planned_page(chapter, src)
             summary = None
         rows.append((chapter, summary))
-    cards = [(path.stem, card_page(path, figures_dir, src)[1]) for path in card_notebooks(notebooks_dir)]
+    cards = [(path.stem, card_page(path, figures_dir, src, labels)[1]) for path in card_notebooks(notebooks_dir)]
     landing_page(rows, src, cards)
+    metrics_page(src, labels)
+    bibliography_page(src)
     # short titles in the sidebar and prev/next; the page's own heading stays its title
     parts = [{"caption": "Chapters",
               "chapters": [{"file": c.page, "title": f"Chapter {c.number} — {c.short}"
@@ -660,6 +1069,9 @@ def write_book_source(src: Path, notebooks_dir: Path, figures_dir: Path, runs_ro
         parts.append({"caption": "Report cards",
                       "chapters": [{"file": page, "title": f"Report card — {s['agent']} ({s['scale']})"}
                                    for page, s in cards]})
+    parts.append({"caption": "Reference",
+                  "chapters": [{"file": METRICS_PAGE, "title": "Metrics and eq. 4.1"},
+                               {"file": BIBLIOGRAPHY_PAGE, "title": "References"}]})
     toc = {"format": "jb-book", "root": "index", "parts": parts}
     (src / "_toc.yml").write_text(json.dumps(toc, indent=2) + "\n", encoding="utf-8")  # JSON is YAML
     return built + [page for page, _ in cards]

@@ -76,3 +76,20 @@ def test_table_prints_as_the_book_does():
 def test_a_number_in_a_unit_column_is_written_out():
     assert [bf.grouped(x) for x in (2250.0, 382000.0, 13.9, 0.97312, float("nan"))] == [
         "2,250", "382,000", "13.9", "0.973", "—"]
+
+
+def test_numbers_in_e_notation_are_written_out_at_their_precision():
+    assert bf.readable_numbers("1.07e+06 vs 2.08e+06 env steps (ratio 0.51; 8x8, 3 runs)") == (
+        "1,070,000 vs 2,080,000 env steps (ratio 0.51; 8x8, 3 runs)")
+    assert bf.readable_numbers("2.05e4 ± 0, 9.8e+05, 2.25E6, -1.2e+03") == "20,500 ± 0, 980,000, 2,250,000, -1,200"
+    assert bf.readable_numbers("5e-03 and 1.5e-07") == "0.005 and 1.5×10⁻⁷"
+    # only numbers: words, grid sizes and plain numbers stay as written
+    assert bf.readable_numbers("x1e3y, 8x8, 0.475, e5, run 1e") == "x1e3y, 8x8, 0.475, e5, run 1e"
+
+
+def test_a_ledger_card_writes_no_number_in_e_notation():
+    row = {**_row(0.1, (0.0155, 0.475), (5, 5)), "thesis": "1.07e+06 vs 2.08e+06 env steps (ratio 0.51)",
+           "note": "the thesis's 3.82e+08 counts training samples"}
+    shown = re.sub(r"<[^>]+>", " ", bf.cards_html([row])) + bf.cards_text([row])
+    assert "1,070,000 vs 2,080,000 env steps" in shown and "382,000,000 counts" in shown
+    assert not re.search(r"\d[eE][+-]?\d", shown), shown

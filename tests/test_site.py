@@ -3,9 +3,11 @@
 One module-scoped build (Jupyter Book, about a minute here) and one Chromium driven over the DevTools protocol on a
 loopback HTTP server. Chromium runs with every host but 127.0.0.1 unresolvable, and every request it makes is
 logged: a page that asks for anything outside the site fails, and so does any http(s) address left in the built
-HTML, JS or CSS (XML namespace names and comments excepted), or an error on a page's console. Screenshots of the
-figures are checked for content (pixel spread), and of each page written beside the test's temporary folder
-(``OTTA_SITE_SCREENSHOTS=DIR`` keeps them in DIR).
+HTML, JS or CSS (XML namespace names and comments excepted; the vendored MathJax is read whole, against the list
+of the addresses it is known to hold, none of which it is let fetch), or an error on a page's console. The search
+page is also opened from ``file://``, as a reader who opens ``site/index.html`` does. Screenshots of the figures
+are checked for content (pixel spread), and of each page written beside the test's temporary folder
+(``OTTA_SITE_SCREENSHOTS=DIR`` keeps them in DIR; ``figures/site/`` holds the committed ones).
 """
 
 from __future__ import annotations
@@ -35,7 +37,8 @@ from PIL import Image
 
 from otta_lib import book_format
 from otta_lib.reports import CHAPTERS, REPO
-from otta_lib.site import (BOOK_CHAPTERS, THESIS_TITLE, SiteWarnings, build_site, card_notebooks, chapter_csvs,
+from otta_lib.site import (BIBLIOGRAPHY, BOOK_CHAPTERS, EQ_TR_AUC, METRICS, THESIS_KEY, THESIS_TITLE, SiteWarnings,
+                           build_site, card_notebooks, chapter_csvs, chapter_works, citation_labels, cite_id,
                            is_built, notebook_scale)
 from otta_lib.verdicts import VERDICTS
 
@@ -60,11 +63,22 @@ def _card_csvs(card: Path) -> list[Path]:
     agent = Path(parameters["data_dir"]).parent.name
     return sorted(FIGURES.glob(f"report_card_{agent}_{parameters['scale']}_*.csv"))
 
-# http(s) names that are identifiers, never fetched: XML namespaces of inline SVG/MathML
-NAMESPACES = re.compile(r"https?://www\.w3\.org/(2000/svg|1999/xlink|1999/xhtml|1998/Math/MathML|XML/1998/namespace)")
+# http(s) names that are identifiers, never fetched: XML namespaces of inline SVG/MathML (and SSML, MathJax's speech)
+NAMESPACES = re.compile(r"https?://www\.w3\.org/(2000/svg|1999/xlink|1999/xhtml|1998/Math/MathML|XML/1998/namespace"
+                        r"|2001/10/synthesis)")
 # the one address in a string of vendored JS: pydata-sphinx-theme's console hint for its version switcher, which
 # this book does not configure (the text of a message, never a request)
 ALLOWED = {"https://pydata-sphinx-theme.readthedocs.io/en/stable/user_guide/version-dropdown.html"}
+# MathJax 3.2.2's tex-svg.js, read whole (it is minified: one line, where "//" in a string would end the scan's
+# comment stripping), holds these addresses besides namespaces. Its context menu's "About" links to mathjax.org; the
+# speech rule engine's defaults point at a CDN for its locale data and an XPath polyfill, loaded only by the
+# accessibility explorer, which only the context menu turns on. The book switches the menu off
+# (mathjax3_config.options.enableMenu), and the metrics page checks that MathJax requests nothing off the site.
+MATHJAX = "_static/mathjax/tex-svg.js"
+MATHJAX_ADDRESSES = {"https://www.mathjax.org", "https://cdn.jsdelivr.net/npm/speech-rule-engine@",
+                     "https://cdn.jsdelivr.net/npm/sre-mathmaps-ie@",
+                     "https://cdn.jsdelivr.net/npm/wicked-good-xpath@1.3.0/dist/wgxpath.install.js"}
+E_NOTATION = re.compile(r"\d[eE][+-]?\d")
 
 
 def _strip_comments(text: str, suffix: str) -> str:
@@ -77,13 +91,19 @@ def _strip_comments(text: str, suffix: str) -> str:
 
 
 def external_urls(site: Path) -> dict[str, set[str]]:
-    """Every absolute http(s) (or protocol-relative) address in the site's HTML, JS and CSS, by file."""
+    """Every absolute http(s) (or protocol-relative) address in the site's HTML, JS and CSS, by file; MathJax's
+    ``tex-svg.js`` is read whole and its known addresses (:data:`MATHJAX_ADDRESSES`) left out."""
     found = {}
     for path in site.rglob("*"):
         if path.suffix not in (".html", ".js", ".css") or not path.is_file():
             continue
         text = path.read_text(encoding="utf-8", errors="replace")
-        if path.suffix in (".js", ".css"):
+        vendored = path.relative_to(site).as_posix() == MATHJAX
+        if vendored:
+            for address in MATHJAX_ADDRESSES:
+                assert address in text, f"{MATHJAX} no longer holds {address}: update MATHJAX_ADDRESSES"
+                text = text.replace(address, " ")
+        elif path.suffix in (".js", ".css"):
             text = _strip_comments(text, path.suffix)
         text = NAMESPACES.sub(" ", text)
         urls = {u for u in re.findall(r"https?://[^\s\"'`<>)\\]+", text) if u not in ALLOWED}
@@ -279,11 +299,12 @@ def _visit(browser: Browser, base: str, page: str) -> dict:
         next: (document.querySelector('.prev-next-area a.right-next') || {}).href || null,
         search: !!document.querySelector('form.bd-search, .search-button, button.search-button__button'),
         cards: [...document.querySelectorAll('.otta-card')].map(c => ({text: c.textContent.replace(/\\s+/g, ' '),
-                 link: (c.querySelector('a') || {}).href || null, planned: c.classList.contains('otta-card-planned')})),
+                 link: (c.querySelector('a.sd-stretched-link') || {}).href || null, planned: c.classList.contains('otta-card-planned')})),
         claims: [...document.querySelectorAll('.otta-ledger-cards .otta-claim-card')].map(c => {
                  const text = sel => ((c.querySelector(sel) || {}).innerText || '').trim();
                  const r = c.getBoundingClientRect();
                  return {verdict: text('.otta-verdict'), claim: text('.otta-claim-text'), chapter: text('.otta-claim-chapter'),
+                         all: c.textContent.replace(/\\s+/g, ' '),
                          thesis: text('.otta-claim-thesis'), ours: text('.otta-claim-ours'), why: text('.otta-claim-why'),
                          evidence: (c.querySelector('.otta-claim-evidence a') || {}).href || null,
                          badgeFirst: c.querySelector('.otta-claim-head > :first-child').classList.contains('otta-verdict'),
@@ -316,6 +337,9 @@ def _visit(browser: Browser, base: str, page: str) -> dict:
         codeCells: document.querySelectorAll('.cell.tag_hide-input').length,
         toggles: document.querySelectorAll('.cell.tag_hide-input details:not([open])').length,
         downloads: [...document.querySelectorAll('a.download')].map(a => a.getAttribute('href')),
+        citations: [...document.querySelectorAll('article a[href^="bibliography.html#"]')].map(a => a.getAttribute('href')),
+        eqLinks: [...document.querySelectorAll('article a[href^="metrics.html#"]')].map(a => a.getAttribute('href')),
+        mathjax: [...document.scripts].some(s => (s.getAttribute('src') || '').includes('mathjax/')),
         provenance: (document.querySelector('.otta-provenance') || {}).innerText || '',
         overflow: document.documentElement.scrollWidth - document.documentElement.clientWidth,
         tables: [...document.querySelectorAll('.cell_output table')].map(t => {
@@ -335,8 +359,13 @@ def test_built_pages_name_nothing_outside_the_site(site):
     root, pages = site
     assert [p.name for p in pages] == [f"{c.page}.html" for c in BUILT] + [f"{c.stem}.html" for c in CARDS]
     assert not external_urls(root), external_urls(root)
-    # no notebook sources or doctrees shipped beside the pages
-    assert not list(root.rglob("*.ipynb")) and not (root / ".doctrees").exists()
+    # no notebook sources or doctrees shipped beside the pages: the only notebooks are the executed ones offered
+    # for download, each as committed
+    offered = {p.name: p for p in root.rglob("*.ipynb")}
+    committed = [NOTEBOOKS / CHAPTERS[c.key].notebook for c in BUILT] + CARDS
+    assert set(offered) == {p.name for p in committed}, sorted(offered)
+    assert all(offered[p.name].read_bytes() == p.read_bytes() for p in committed)
+    assert all(p.parent.parent.name == "_downloads" for p in offered.values()) and not (root / ".doctrees").exists()
 
 
 def test_every_csv_of_the_book_belongs_to_exactly_one_page():
@@ -370,6 +399,8 @@ def _check_claim_cards(cards: list[dict], claims: list[dict], where: str) -> Non
     assert [(c["claim"], c["verdict"]) for c in cards] == [(r["claim"], r["verdict"]) for r in claims], where
     for card in cards:
         assert card["badgeFirst"] and card["verdict"] in VERDICTS, (where, card)
+        # numbers as the book writes them (1,070,000 env steps), never in e-notation (1.07e+06)
+        assert not E_NOTATION.search(card["all"]), (where, card["all"])
         assert card["thesis"].lower().startswith("thesis") and len(card["thesis"]) > len("Thesis") + 1, (where, card)
         assert card["ours"].lower().startswith("ours") and re.search(r"\d+(?: vs \d+)? runs?\b", card["ours"]), (where, card)
         assert card["why"].lower().startswith("why") and len(card["why"]) > 20, (where, card)
@@ -404,6 +435,9 @@ def test_landing_page_has_a_card_per_chapter_and_the_gathered_ledger(site, serve
     assert len(cards) == sum(len(_ledger_csv(c)) for c in BUILT)
     assert all(any(t.startswith(f"Chapter {c.number} ") for t in seen["ledgerChapters"]) for c in BOOK_CHAPTERS)
     assert seen["search"] and seen["overflow"] <= 0 and not seen["sideways"], seen["sideways"]
+    # the thesis and rliable cited, each linking to its entry in the bibliography; the metrics page linked
+    assert {f"bibliography.html#{cite_id(k)}" for k in (THESIS_KEY, "agarwal_deep_2021")} <= set(seen["citations"])
+    assert 'href="metrics.html"' in (site[0] / "index.html").read_text(encoding="utf-8")
     box = browser.evaluate("""(() => { const el = document.getElementById('all-claims');
         el.scrollIntoView({block: 'start'}); return el.getBoundingClientRect().top + scrollY; })()""")
     assert box > 0
@@ -473,6 +507,15 @@ def test_chapter_page_reads_as_a_book_chapter(site, served, browser, shots, chap
     assert order[-1] == "otta-provenance" and order.index("h2:Provenance") == max(
         i for i, o in enumerate(order) if o.startswith("h2:")), order
     assert all(i > order.index("h2:Provenance") for i, o in enumerate(order) if o == "tag_otta-provenance"), order
+    # the chapter's works cited at the end of the page, each linking to its entry in the bibliography (chapter 4's
+    # exploration methods among them), and eq. 4.1 linked to the metrics page wherever the page names it
+    cited = set(seen["citations"])
+    assert {f"bibliography.html#{cite_id(key)}" for _, key in chapter_works(chapter, citation_labels())} <= cited
+    assert f"bibliography.html#{cite_id(THESIS_KEY)}" in cited
+    text = (root / f"{chapter.page}.html").read_text(encoding="utf-8")
+    if re.search(r"eq\. ?4\.1", text):
+        assert f"metrics.html#{EQ_TR_AUC}" in seen["eqLinks"], seen["eqLinks"]
+    assert not seen["mathjax"], "MathJax is loaded only by a page with equations"
     # a download link for every CSV of the chapter, each served
     nb = nbformat.read(NOTEBOOKS / CHAPTERS[chapter.key].notebook, as_version=4)
     expected = {p.name: p for p in chapter_csvs(chapter, notebook_scale(nb), FIGURES)}
@@ -522,11 +565,114 @@ def test_planned_chapter_page_says_planned(served, browser, chapter):
     assert seen["title"].startswith(f"Chapter {chapter.number}") and "planned" in seen["h1"]
 
 
-def test_search_finds_the_chapters_offline(served, browser):
-    _visit(browser, served, "search.html?q=novelty")
-    hits = browser.wait_for("[...document.querySelectorAll('#search-results li a')].map(a => a.getAttribute('href'))")
+@pytest.mark.parametrize("opened", ["http", "file"])
+def test_search_finds_the_chapters_with_snippets_offline(site, served, browser, shots, opened):
+    """Search, served and opened from ``file://`` (where a page cannot fetch another): results link to the
+    chapters, each with a snippet of its page around the word searched for, and nothing fails on the console."""
+    root, _ = site
+    base = served if opened == "http" else root.resolve().as_uri()
+    _visit(browser, base, "search.html?q=novelty")
+    hits = browser.wait_for("""(() => { const items = [...document.querySelectorAll('#search-results li')];
+        return items.length && items.every(li => li.querySelector('p.context')) && items.map(li => ({
+          href: li.querySelector('a').getAttribute('href'), snippet: li.querySelector('p.context').textContent,
+          marked: li.querySelectorAll('p.context .highlighted').length})); })()""")
+    time.sleep(0.3)
+    browser.evaluate("1")
     assert not browser.errors, browser.errors
-    assert any(h.startswith(BUILT[0].page) for h in hits or []), hits
+    assert hits and any(h["href"].startswith(BUILT[0].page) for h in hits), hits
+    for hit in hits:
+        assert len(hit["snippet"]) > 40 and "novelt" in hit["snippet"].lower() and hit["marked"], hit
+    off_site = [u for u in browser.requests if not u.startswith((base + "/", "data:", "blob:", "about:"))]
+    assert not off_site, off_site
+    if opened == "file":
+        browser.screenshot(height=1200).save(shots / "search.png")
+
+
+def test_bibliography_holds_every_work_the_book_cites(site, served, browser, shots):
+    """The References page lists every entry of book/references.bib under its stable id, the thesis among them;
+    every citation on every page links to one of them; every method and work a chapter names is an entry."""
+    from pybtex.database import parse_file
+
+    root, _ = site
+    entries = parse_file(str(BIBLIOGRAPHY), bib_format="bibtex").entries
+    seen = _visit(browser, served, "bibliography.html")
+    assert seen["h1"].startswith("References") and "References" in seen["sidebar"]
+    ids = set(browser.evaluate("[...document.querySelectorAll('article [id^=\"cite-\"]')].map(e => e.id)"))
+    assert ids == {cite_id(key) for key in entries}, sorted(ids ^ {cite_id(key) for key in entries})
+    # only what is known: no address (no url or doi field), the thesis's unknown author said so, not invented
+    assert not any(field in e.fields for e in entries.values() for field in ("url", "doi"))
+    assert not entries[THESIS_KEY].persons and "author" in entries[THESIS_KEY].fields["note"]
+    assert entries[THESIS_KEY].fields["title"] == THESIS_TITLE
+    labels = browser.evaluate("[...document.querySelectorAll('article .citation .label')].map(e => e.innerText)")
+    assert "[Agarwal et al., 2021]" in [" ".join(label.split()) for label in labels], labels
+    cited = []
+    for page in root.glob("*.html"):
+        cited += re.findall(r'href="bibliography\.html#([^"]+)"', page.read_text(encoding="utf-8"))
+    assert cited and set(cited) <= ids, sorted(set(cited) - ids)
+    # Table 4.1's paper column links each method's paper (the book's copy; the notebook is not changed)
+    if any(c.key == "exploration" for c in BUILT):
+        table = (root / "02_exploration.html").read_text(encoding="utf-8")
+        assert re.search(r'<td><a class="reference internal otta-cite" href="bibliography\.html#cite-[^"]+">'
+                         r"Schulman et al\. 2017</a></td>", table)
+    browser.screenshot(height=1400).save(shots / "bibliography.png")
+
+
+def test_equations_render_from_the_site(site, served, browser, shots):
+    """The metrics page shows eq. 4.1 and the metrics' definitions, typeset by MathJax loaded from the site."""
+    seen = _visit(browser, served, "metrics.html")  # fails on any request off the site or console error
+    typeset = browser.wait_for("""(() => {
+        const shown = [...document.querySelectorAll('mjx-container[display="true"]')];
+        const eq = document.getElementById('%s').closest('section');
+        const box = (eq && eq.querySelector('mjx-container[display="true"] svg')) || null;
+        return shown.length && box && {shown: shown.length, errors: document.querySelectorAll('mjx-merror').length,
+          width: box.getBoundingClientRect().width, height: box.getBoundingClientRect().height,
+          mml: eq.querySelector('mjx-assistive-mml').textContent};
+    })()""" % EQ_TR_AUC, timeout=30)
+    assert typeset, "no equation was typeset on the metrics page"
+    assert typeset["shown"] == sum(1 for m in METRICS if m.tex) and typeset["errors"] == 0, typeset
+    assert typeset["width"] > 200 and typeset["height"] > 20 and "4.1" in typeset["mml"], typeset
+    assert seen["mathjax"] and any(u == f"{served}/{MATHJAX}" or u.startswith(f"{served}/{MATHJAX}?")
+                                   for u in browser.requests), browser.requests
+    text = browser.evaluate("document.querySelector('article').innerText")
+    for metric in METRICS:
+        assert metric.name in text and f"metrics.{metric.function}" in text, metric.name
+    assert "Taylor and Stone" in text  # eq. 4.1's own citation, linked
+    browser.evaluate(f"document.getElementById('{EQ_TR_AUC}').scrollIntoView({{block: 'start'}})")
+    time.sleep(0.2)
+    browser.screenshot(height=1200).save(shots / "metrics.png")
+
+
+def test_every_page_offers_its_executed_notebook(site, served):
+    """Each chapter's and report card's page links its executed notebook, as committed, by a relative link (it
+    resolves when the site is opened from file:// too)."""
+    root, _ = site
+    for page, notebook in [(c.page, NOTEBOOKS / CHAPTERS[c.key].notebook) for c in BUILT] + [(c.stem, c)
+                                                                                             for c in CARDS]:
+        links = [h for h in _parse(root / f"{page}.html").hrefs if h.endswith(f"/{notebook.name}")]
+        assert links and all(not urllib.parse.urlsplit(h).scheme and not h.startswith("/") for h in links), page
+        for href in set(links):
+            assert (root / urllib.parse.unquote(href)).read_bytes() == notebook.read_bytes(), href
+            assert urllib.request.urlopen(f"{served}/{href}", timeout=10).read() == notebook.read_bytes(), href
+
+
+def test_print_hides_the_code_toggles(served, browser):
+    """Printed, a chapter shows its results: the code toggles and the code they fold are hidden, the ledger cards
+    and figures are not."""
+    chapter = BUILT[0]
+    _visit(browser, served, f"{chapter.page}.html")
+    browser.call("Emulation.setEmulatedMedia", media="print")
+    try:
+        shown = browser.evaluate("""(() => {
+          const vis = el => el.checkVisibility ? el.checkVisibility() : !!el.getClientRects().length;
+          const folded = '.cell details.hide, .cell details.hide > summary, .cell_input, button.toggle-button';
+          return {toggles: [...document.querySelectorAll(folded)].filter(vis).length,
+                  count: document.querySelectorAll('.cell details.hide').length,
+                  cards: [...document.querySelectorAll('.otta-claim-card')].filter(vis).length,
+                  figures: [...document.querySelectorAll('figure.otta-figure img')].filter(vis).length}; })()""")
+    finally:
+        browser.call("Emulation.setEmulatedMedia", media="")
+    assert shown["count"] > 3 and shown["toggles"] == 0, shown
+    assert shown["cards"] == len(_ledger_csv(chapter)) and shown["figures"] > 0, shown
 
 
 # ------------------------------------------------------------------------------------- links, anchors, warnings
@@ -601,6 +747,33 @@ def test_a_sphinx_warning_fails_the_build(tmp_path, monkeypatch):
         build_site(tmp_path / "site", notebooks_dir=tmp_path / "notebooks", build_dir=tmp_path / "build")
     assert any("no_such_page" in w for w in failed.value.warnings), failed.value.warnings
     assert not (tmp_path / "site").exists()
+
+
+# ------------------------------------------------------------------------------------- citations, without a build
+def test_plain_text_citations_and_eq_4_1_become_links_outside_code_and_headings():
+    from otta_lib.site import link_html, link_text
+
+    labels = citation_labels()
+    assert labels["Hafner et al. 2021"] == "hafner2020dv2"
+    assert labels["Raileanu & Rocktäschel 2020"] == labels["Raileanu and Rocktäschel 2020"] == "raileanu2019ride"
+    text = ("DreamerV2 (Hafner et al. 2021; `Hafner et al. 2021`) and Tr-AUC, eq. 4.1.\n## Eq. 4.1 in a heading\n"
+            "```\nHafner et al. 2021\n```\n[Hafner et al. 2021](elsewhere.md)")
+    assert link_text(text, labels).split("\n") == [
+        f"DreamerV2 ({{cite:alp}}`hafner2020dv2`; `Hafner et al. 2021`) and Tr-AUC, {{ref}}`eq. 4.1 <{EQ_TR_AUC}>`.",
+        "## Eq. 4.1 in a heading", "```", "Hafner et al. 2021", "```", "[Hafner et al. 2021](elsewhere.md)"]
+    table = "<td>Raileanu &amp; Rocktäschel 2020</td><td>see Schulman et al. 2017</td>"
+    assert link_html(table, labels) == (
+        f'<td><a class="reference internal otta-cite" href="bibliography.html#{cite_id("raileanu2019ride")}">'
+        "Raileanu &amp; Rocktäschel 2020</a></td><td>see Schulman et al. 2017</td>")
+
+
+def test_every_exploration_method_cites_its_paper():
+    """Chapter 4 runs eleven agents; the bibliography holds the paper each one's registry entry names."""
+    from otta_lib.agents.exploration import METHODS
+
+    exploration = next(c for c in BOOK_CHAPTERS if c.key == "exploration")
+    works = chapter_works(exploration, citation_labels())
+    assert len({key for _, key in works[:len(METHODS)]}) == len(METHODS)
 
 
 # ------------------------------------------------------------------------------------- the committed ledgers
