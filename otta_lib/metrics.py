@@ -25,7 +25,8 @@ Conventions shared by all metrics
 * **Smoothing.** A *trailing* (causal) moving average of the per-episode returns over ``window`` episodes
   (default 10, chapter 6's "10-step moving average"), computed within a phase (it restarts at the injection
   point, so the post-novelty curve never averages in pre-novelty episodes) and defined only once
-  ``min_periods`` (default: ``window``) episodes of the phase are in the window.
+  ``min_periods`` (default: ``window``) episodes of the phase are in the window -- except Tr-AUC's target curve,
+  which, like the thesis's plotted curve, is defined from the phase's first episode (:func:`transfer_auc`).
 * **Asymptote** (also *plateau*). The mean raw return of the last ``last_n`` (default 10) episodes of a phase.
   The source task's "final performance" in resilience and Tr-AUC is this plateau of the source phase
   (``source_level="plateau"``, default), not the maximum of the smoothed curve, which sits above the plateau by
@@ -49,10 +50,14 @@ Where the thesis's original code differed
   IQM (``scipy.stats.trim_mean(x, 0.25)``, symmetric).
 * It reported the spread (standard deviation) of bootstrap draws and called it a confidence interval;
   :mod:`otta_lib.stats` reports percentile bootstrap confidence intervals.
-* Its Tr-AUC target term was a mean over logged points rather than over environment steps; here the default is
-  the step-weighted area under the target curve (:func:`transfer_auc`, ``weighting="steps"``), and
-  :func:`run_summary` records the weighting in its ``transfer_auc_weighting`` column so every table can say
-  which.
+* Its Tr-AUC target term was the mean of ``ep_rew_mean`` logged once per rollout, i.e. sampled every fixed
+  number of env steps: up to that sampling, the area per env step under the curve the thesis's figures plot (the
+  mean return of recent episodes against env steps), which weighs episodes neither equally nor by their length.
+  Here the default target term is that area, computed exactly from the episode ends, with a trailing
+  ``window``-episode mean that restarts at the injection (:func:`transfer_auc`, ``weighting="curve"``,
+  "area under the plotted curve"). The step-weighted (``"steps"``) and episode-weighted (``"episodes"``) means
+  of the raw target returns are kept as named variants, and :func:`run_summary` records the weighting in its
+  ``transfer_auc_weighting`` column so every table can say which.
 """
 
 from __future__ import annotations
@@ -94,8 +99,12 @@ _SORT_KEYS = ["eval", "env_step", "episode", "ret"]
 _RUN_COLUMNS = ("run_id", "experiment", "env_id", "novelty", "agent", "seed", "scale")
 _PREPARED = "_otta_metrics_prepared"
 
-#: Tr-AUC target-term weightings and the words a table uses for them.
-TRANSFER_AUC_WEIGHTINGS = {"steps": "step-weighted", "episodes": "episode-weighted"}
+#: Tr-AUC target-term weightings and the words a table uses for them; "curve" is the thesis's (the default).
+TRANSFER_AUC_WEIGHTINGS = {
+    "curve": "area under the plotted curve",
+    "steps": "step-weighted",
+    "episodes": "episode-weighted",
+}
 #: How the source task's "final performance" is read (resilience's P, Tr-AUC's max(r_S)).
 SOURCE_LEVELS = ("plateau", "max_smoothed")
 _OLD_SOLUTION = ("undefined", "measure")
@@ -694,21 +703,34 @@ def resilience(
     return p - q
 
 
-def _target_term(df: pd.DataFrame, phase: str, weighting: str, episodes: str, eval_mode, injection_step) -> float:
-    """Tr-AUC's target term: the mean target return per environment step ("steps") or per episode."""
+def _target_term(df: pd.DataFrame, phase: str, weighting: str, window: int, episodes: str, eval_mode,
+                 injection_step) -> float:
+    """Tr-AUC's target term T, read by ``weighting`` (definitions in :func:`transfer_auc`)."""
     target = _select(df, phase, episodes, eval_mode)
     if target.empty:
         return math.nan
     if weighting == "episodes":
         return float(target["ret"].mean())
+    if weighting == "curve" and episodes == "train":
+        # The curve the thesis plots: a mean return of recent episodes (SB3's ep_rew_mean, defined from the
+        # first episode on, over up to its window) against env steps; here it restarts at the injection. Each
+        # episode end's value holds until the next episode ends, so the last one spans no steps, and of several
+        # episodes ending at one step only the last one's value is drawn there.
+        steps = target["env_step"].to_numpy(dtype=float)
+        curve = _smooth(target["ret"].reset_index(drop=True), window, 1)
+        span = steps[-1] - steps[0]
+        if span <= 0:  # one target episode, or all ending at one step: the curve is a single point
+            return float(curve[-1])
+        return float((curve[:-1] * np.diff(steps)).sum() / span)
     if episodes == "train":
         # Each step of the target phase carries the return of the episode it belongs to: the area under the
-        # return curve drawn against env steps, divided by the steps it spans.
+        # raw returns drawn against env steps, divided by the steps they span.
         weights = target["length"].to_numpy(dtype=float)
         values = target["ret"].to_numpy(dtype=float)
     else:
-        # An evaluation batch stands for the training steps since the previous batch (the first: since the
-        # injection), as a training episode stands for the steps it lasted before its end.
+        # The evaluation curve, batch means at their training env_step, is already a curve of means, so "curve"
+        # and "steps" integrate it alike: a batch stands for the training steps since the previous batch (the
+        # first: since the injection), as a training episode stands for the steps it lasted before its end.
         batches = target.groupby("env_step", sort=True)["ret"].mean()
         start, _ = _injection(df, phase, injection_step)
         edges = np.concatenate([[start], batches.index.to_numpy(dtype=float)])
@@ -726,7 +748,7 @@ def transfer_auc(
     min_periods: int | None = None,
     episodes: str = "train",
     eval_mode: str | None = None,
-    weighting: str = "steps",
+    weighting: str = "curve",
     source_level: str = "plateau",
     last_n: int = 10,
     injection_step: float | None = None,
@@ -739,29 +761,42 @@ def transfer_auc(
       default (``source_level="plateau"``) the **source plateau**, the mean raw return of the last ``last_n``
       source-phase episodes (the source asymptote, as in :func:`asymptotic_performance`);
       ``source_level="max_smoothed"`` takes the maximum of the trailing ``window``-episode mean of the source
-      curve instead (the older reading, above the plateau by the noise of a ``window``-episode mean).
-    * ``T``, the area under the target-task return curve divided by its extent, read by ``weighting``:
+      curve instead (the older reading, above the plateau by the noise of a ``window``-episode mean; it alone
+      reads ``min_periods``).
+    * ``T``, the target term, read by ``weighting`` from the ``K`` ``phase`` training episodes (returns ``r_i``,
+      lengths ``l_i``, ending at env steps ``x_1 <= ... <= x_K``):
 
-      - ``"steps"`` (default): the area under the curve drawn against **environment steps**, as the thesis's
-        curves are: ``T = sum_i r_i * l_i / sum_i l_i`` over the ``K`` ``phase`` training episodes, ``l_i`` the
-        episode's ``length``. Each environment step of the target phase carries the return of the episode it
-        belongs to, so ``T`` is the mean return per environment step. A long failed episode weighs as many
-        steps as it lasted, rather than as much as a short success (on a MiniGrid task, where failures run to
-        the time limit, this is well below the per-episode mean). Only finished episodes count (an episode cut
-        off by the end of the run has no return); with vector envs an episode that began before the injection
-        and ended after it is a target episode and counts its whole length. With ``episodes="eval"`` the
-        evaluation curve (batch means at their training ``env_step``) is integrated the same way: each batch
-        weighs the training steps since the previous batch (the first: since the injection point,
-        :func:`injection_step` or ``injection_step=``).
-      - ``"episodes"``: ``T = 1/K * sum_i r_i``, the mean raw return per target episode (each episode weighs
-        the same), the literal ``1/K`` sum of eq. 4.1.
+      - ``"curve"`` (default; the thesis's, "area under the plotted curve"): the area under the curve the
+        thesis's figures plot, the mean return of recent episodes against env steps, divided by the env steps it
+        spans. The curve is ``m_i``, the trailing ``window``-episode mean of the target returns, restarting at
+        the injection (it never averages in source episodes) and defined from the first target episode on (a
+        mean over the ``i`` episodes so far while ``i < window``), drawn as a step function: each episode end's
+        value holds until the next episode ends. So ``T = sum_{i<K} m_i * (x_{i+1} - x_i) / (x_K - x_1)``. With
+        one target episode, or all ending at one step, the curve is one point and ``T`` is its value
+        (``m_K``). It weighs episodes neither equally nor by their length: a long failed episode holds the
+        mean of the ``window`` episodes before it, not its own 0, for the steps it lasted.
+      - ``"steps"`` (step-weighted): the area under the raw returns drawn against env steps,
+        ``T = sum_i r_i * l_i / sum_i l_i``. Each env step of the target phase carries the return of the episode
+        it belongs to, so ``T`` is the mean return per env step: a long failed episode weighs as many steps as
+        it lasted, rather than as much as a short success (on a MiniGrid task, where failures run to the time
+        limit, this is well below the per-episode mean). With vector envs an episode that began before the
+        injection and ended after it is a target episode and counts its whole length.
+      - ``"episodes"`` (episode-weighted): ``T = 1/K * sum_i r_i``, the mean raw return per target episode (each
+        episode weighs the same), the literal ``1/K`` sum of eq. 4.1.
+
+      Only finished episodes count (an episode cut off by the end of the run has no return). With
+      ``episodes="eval"`` the target curve is the evaluation curve, batch means at their training ``env_step``,
+      already a curve of means: ``"curve"`` and ``"steps"`` then integrate it alike, each batch weighing the
+      training steps since the previous batch (the first: since the injection point, :func:`injection_step` or
+      ``injection_step=``); ``"episodes"`` is the mean over the evaluation episodes.
 
     The result is in return units (MiniGrid returns lie in [0, 1]; dm_control's in [0, 1000]); the 1/2 is eq.
     4.1's normalisation and nothing else is normalised. Higher is better. Which weighting a per-run table used
     is in :func:`run_summary`'s ``transfer_auc_weighting`` column (:func:`transfer_auc_label` words it). The
-    original code took ``r`` from SB3's 100-episode ``ep_rew_mean`` logged once per rollout. ``nan`` when the run
-    has no ``phase`` episodes, the source phase is shorter than ``last_n`` episodes (``"plateau"``) or
-    ``min_periods`` (``"max_smoothed"``), or the target episodes span no steps.
+    original code took ``r`` from SB3's 100-episode ``ep_rew_mean`` logged once per rollout, a window running
+    across the injection. ``nan`` when the run has no ``phase`` episodes, the source phase is shorter than
+    ``last_n`` episodes (``"plateau"``) or ``min_periods`` (``"max_smoothed"``), or, for ``"steps"`` and the
+    evaluation curve, the target episodes span no steps.
     """
     mp = _min_periods(window, min_periods)
     last_n = _check_int("last_n", last_n)
@@ -771,15 +806,16 @@ def transfer_auc(
     if not _has_phase(df, phase):
         return math.nan
     s = _source_level(df, phase, source_level, last_n, window, mp, episodes, eval_mode)
-    t = _target_term(df, phase, weighting, episodes, eval_mode, injection_step)
+    t = _target_term(df, phase, weighting, window, episodes, eval_mode, injection_step)
     if math.isnan(s) or math.isnan(t):
         return math.nan
     return 0.5 * (s + t)
 
 
-def transfer_auc_label(weighting="steps") -> str:
-    """The words a table heads a Tr-AUC column with: ``"Tr-AUC (step-weighted)"`` or
-    ``"Tr-AUC (episode-weighted)"``. ``weighting`` is a weighting name, or a per-run table (e.g. of
+def transfer_auc_label(weighting="curve") -> str:
+    """The words a table heads a Tr-AUC column with: ``"Tr-AUC (area under the plotted curve)"`` (the thesis's
+    reading, the default), ``"Tr-AUC (step-weighted)"`` or ``"Tr-AUC (episode-weighted)"``
+    (:data:`TRANSFER_AUC_WEIGHTINGS`). ``weighting`` is a weighting name, or a per-run table (e.g. of
     :func:`run_summary` rows) whose ``transfer_auc_weighting`` column is read; a table mixing weightings is a
     ``ValueError``, since its Tr-AUC values are not comparable."""
     if isinstance(weighting, pd.DataFrame):
@@ -1007,7 +1043,7 @@ def run_summary(
     eval_mode: str | None = None,
     injection_step: float | None = None,
     start_step: float | None = None,
-    weighting: str = "steps",
+    weighting: str = "curve",
     source_level: str = "plateau",
     old_solution: str = "undefined",
     shortcut_margin: float = 0.01,
@@ -1017,7 +1053,10 @@ def run_summary(
 
     ``injection_step`` / ``start_step`` go to the metrics that take them: pass the run's injection point and 0
     for runs on vector envs, where the table alone can only bound them (see :func:`injection_step`).
-    ``weighting`` / ``source_level`` go to :func:`transfer_auc` (and ``source_level`` to :func:`resilience`),
+    ``weighting`` / ``source_level`` go to :func:`transfer_auc` (and ``source_level`` to :func:`resilience`):
+    by default ``"curve"``, the thesis's Tr-AUC, whose target term is the area under the plotted curve (the
+    trailing ``window``-episode mean of the target returns against env steps); ``"steps"`` (step-weighted) and
+    ``"episodes"`` (episode-weighted) are the named variants;
     ``old_solution`` to the efficiencies, ``shortcut_margin`` to :func:`shortcut_discovery`. ``no_adapt``
     (:func:`no_adaptation_performance`; by default the kind of ``episodes``) is how the old solution is read for
     the efficiencies' rule and ``no_adaptation_performance``: an agent that updates within its first post-novelty
@@ -1029,8 +1068,8 @@ def run_summary(
     copied; ``converged_source`` / ``converged_target`` are :func:`converged` on ``pre`` / ``phase``, ``None``
     when a phase is too short to tell. Besides the metrics:
 
-    * ``transfer_auc_weighting``: the Tr-AUC weighting used (``"steps"`` / ``"episodes"``), so that every table
-      built from these rows can say which (:func:`transfer_auc_label`);
+    * ``transfer_auc_weighting``: the Tr-AUC weighting used (``"curve"`` / ``"steps"`` / ``"episodes"``), so
+      that every table built from these rows can say which (:func:`transfer_auc_label`);
     * ``source_asymptote``: the source plateau (:func:`asymptotic_performance` of ``pre``);
     * ``no_adaptation_performance``: the old solution's return in the new env (read with ``no_adapt``; from
       training episodes, a full 10 played before the first post-novelty update), the number the efficiency rule

@@ -92,12 +92,12 @@ def test_asymptotic_and_baseline(run):
 
 def test_transfer_auc_eq_4_1(run):
     # equal episode lengths: steps and episodes weigh alike. 1/2 (source plateau 1.0 + 25/30 post successes)
-    assert M.transfer_auc(run) == pytest.approx(0.5 * (1.0 + 25 / 30))
+    assert M.transfer_auc(run, weighting="steps") == pytest.approx(0.5 * (1.0 + 25 / 30))
     assert M.transfer_auc(run, weighting="episodes") == pytest.approx(0.5 * (1.0 + 25 / 30))
     # a source alternating 0/1: the plateau (mean of the last 10) is 0.5 whatever the smoothing window
     t = make_table([0, 1] * 10, POST)
-    assert M.transfer_auc(t) == pytest.approx(0.5 * (0.5 + 25 / 30))
-    assert M.transfer_auc(t, window=1) == pytest.approx(0.5 * (0.5 + 25 / 30))
+    assert M.transfer_auc(t, weighting="steps") == pytest.approx(0.5 * (0.5 + 25 / 30))
+    assert M.transfer_auc(t, window=1, weighting="steps") == pytest.approx(0.5 * (0.5 + 25 / 30))
     # the older reading, the maximum of the smoothed source curve, stays available
     legacy = dict(source_level="max_smoothed", weighting="episodes")
     assert M.transfer_auc(t, **legacy) == pytest.approx(0.5 * (0.5 + 25 / 30))
@@ -366,13 +366,65 @@ def with_lengths(table, lengths):
     return t
 
 
-def test_transfer_auc_weights_steps_by_default():
-    # post: two failures of 40 steps (time limit), then two 10-step successes. Per episode the target mean is
-    # 2/4 = 0.5; per step it is (0*80 + 1*20) / 100 = 0.2: the failures took 80% of the target phase.
+def long_failure_run():
+    """Source: 10 successes of 10 steps (injection at env_step 100). Target: returns 0, 1, 0, 1 with lengths
+    10, 10, 40, 10 (the second failure runs to a time limit), ending at env steps 110, 120, 160, 170."""
+    return with_lengths(make_table([1.0] * 10, [0.0, 1.0, 0.0, 1.0]), [10] * 10 + [10, 10, 40, 10])
+
+
+def test_transfer_auc_curve_term_by_hand():
+    t = long_failure_run()
+    # window 2, restarting at the injection: m = 0 (not (1 + 0) / 2 with the last source episode), 0.5, 0.5,
+    # 0.5. Each value holds until the next episode ends: 0 over 110..120, 0.5 over 120..160 and 160..170.
+    assert M.transfer_auc(t, window=2) == pytest.approx(0.5 * (1.0 + (0 * 10 + 0.5 * 40 + 0.5 * 10) / 60))
+    # window 1 is the raw returns held: the long failure is drawn at the success before it, 1, for 40 steps
+    assert M.transfer_auc(t, window=1) == pytest.approx(0.5 * (1.0 + (0 * 10 + 1 * 40 + 0 * 10) / 60))
+    # window 10 (default): a mean over the target episodes so far, m = 0, 1/2, 1/3, 1/2
+    assert M.transfer_auc(t) == pytest.approx(0.5 * (1.0 + (0 * 10 + 0.5 * 40 + 10 / 3) / 60))
+    # defined from the first target episode whatever min_periods says (it is the source curve's, for
+    # source_level="max_smoothed")
+    assert M.transfer_auc(t, window=2, min_periods=2) == M.transfer_auc(t, window=2)
+
+
+def test_transfer_auc_default_weighting_is_the_plotted_curve():
+    t = long_failure_run()
+    assert M.transfer_auc(t) == M.transfer_auc(t, weighting="curve")
+    assert M.run_summary(t)["transfer_auc_weighting"] == "curve"
+    assert M.run_summary(t)["transfer_auc"] == M.transfer_auc(t)
+    assert M.transfer_auc_label() == "Tr-AUC (area under the plotted curve)"
+
+
+def test_transfer_auc_weightings_differ_on_a_long_failure():
+    # per episode the target mean is 2/4; per step (0*10 + 1*10 + 0*40 + 1*10) / 70 = 2/7, the long failure
+    # taking 4/7 of the target phase; under the plotted curve (window 2) 25/60
+    t = long_failure_run()
+    got = {w: M.transfer_auc(t, window=2, weighting=w) for w in M.TRANSFER_AUC_WEIGHTINGS}
+    assert got == pytest.approx({"curve": 0.5 * (1.0 + 25 / 60), "steps": 0.5 * (1.0 + 2 / 7),
+                                 "episodes": 0.5 * (1.0 + 0.5)})
+    # two failures of 40 steps (time limit), then two 10-step successes (ends 140, 180, 190, 200): 0.5 per
+    # episode, 0.2 per step, and under the curve 0 until the first success ends, then 0.5 for 10 steps: 5/60
     t = with_lengths(make_table([1.0] * 10, [0.0, 0.0, 1.0, 1.0]), [10] * 10 + [40, 40, 10, 10])
-    assert M.transfer_auc(t, last_n=4) == pytest.approx(0.5 * (1.0 + 0.2))
-    assert M.transfer_auc(t, last_n=4, weighting="steps") == pytest.approx(0.6)
+    assert M.transfer_auc(t, last_n=4, window=2) == pytest.approx(0.5 * (1.0 + 5 / 60))
+    assert M.transfer_auc(t, last_n=4, weighting="steps") == pytest.approx(0.5 * (1.0 + 0.2))
     assert M.transfer_auc(t, last_n=4, weighting="episodes") == pytest.approx(0.5 * (1.0 + 0.5))
+
+
+def test_transfer_auc_curve_term_edge_cases():
+    # one target episode: the curve is one point, its return
+    one = make_table([1.0] * 10, [0.3])
+    assert M.transfer_auc(one) == pytest.approx(0.5 * (1.0 + 0.3))
+    # target episodes all ending at one step (vector envs): one point, the mean of the window there
+    same = make_table([1.0] * 10, [0.2, 0.6])
+    same.loc[same["phase"] == "post", "env_step"] = 110
+    assert M.transfer_auc(same, window=2) == pytest.approx(0.5 * (1.0 + 0.4))
+    assert M.transfer_auc(same, window=1) == pytest.approx(0.5 * (1.0 + 0.6))
+    # episodes ending at one step mid-curve: only the last one's value is drawn there
+    tied = with_lengths(make_table([1.0] * 10, [0.0, 1.0, 1.0]), [10] * 10 + [10, 10, 10])
+    tied.loc[tied["episode"] == 11, "env_step"] = 110  # ends with episode 10, at 110; episode 12 at 130
+    assert M.transfer_auc(tied, window=1) == pytest.approx(0.5 * (1.0 + 1.0))
+    # no target episodes (a run stopped before the novelty): nan for every weighting
+    for w in M.TRANSFER_AUC_WEIGHTINGS:
+        assert math.isnan(M.transfer_auc(make_table(PRE, []), weighting=w)), w
 
 
 def test_transfer_auc_step_weighted_eval_curve():
@@ -382,6 +434,8 @@ def test_transfer_auc_step_weighted_eval_curve():
              (49, "post", "deterministic", [1.0, 1.0]), (19, "pre", "deterministic", [1.0] * 10)]
     t = make_table(PRE, POST, evals=evals)
     expected_t = (30 * 0.1 + 70 * 0.5 + 200 * 1.0) / 300
+    assert M.transfer_auc(t, episodes="eval", weighting="steps") == pytest.approx(0.5 * (1.0 + expected_t))
+    # the evaluation curve is already a curve of batch means: the plotted curve's area is the same integral
     assert M.transfer_auc(t, episodes="eval") == pytest.approx(0.5 * (1.0 + expected_t))
     assert M.transfer_auc(t, episodes="eval", weighting="episodes") == pytest.approx(0.5 * (1.0 + 3.2 / 6))
     # an explicit injection point moves the first weight: 230 - 210 = 20
@@ -399,19 +453,23 @@ def test_source_plateau_not_max_of_smoothed_curve():
     assert M.resilience(t, source_level="max_smoothed") == pytest.approx(1.0 - 0.2)
     assert M.resilience(t, last_n=20) == pytest.approx(0.75 - 0.2)
     target = (10 * 0.2 + 20 * 1.0) / 30
-    assert M.transfer_auc(t) == pytest.approx(0.5 * (0.5 + target))
-    assert M.transfer_auc(t, source_level="max_smoothed") == pytest.approx(0.5 * (1.0 + target))
+    steps = dict(weighting="steps")
+    assert M.transfer_auc(t, **steps) == pytest.approx(0.5 * (0.5 + target))
+    assert M.transfer_auc(t, source_level="max_smoothed", **steps) == pytest.approx(0.5 * (1.0 + target))
     # a source shorter than last_n has no plateau
     assert math.isnan(M.transfer_auc(t, last_n=26)) and math.isnan(M.resilience(t, last_n=26))
     assert not math.isnan(M.transfer_auc(t, last_n=26, source_level="max_smoothed"))
 
 
 def test_transfer_auc_label_and_summary_column(run):
-    assert M.transfer_auc_label() == "Tr-AUC (step-weighted)"
+    assert M.transfer_auc_label("curve") == "Tr-AUC (area under the plotted curve)"
+    assert M.transfer_auc_label("steps") == "Tr-AUC (step-weighted)"
     assert M.transfer_auc_label("episodes") == "Tr-AUC (episode-weighted)"
     rows = pd.DataFrame([M.run_summary(run), M.run_summary(run)])
-    assert set(rows["transfer_auc_weighting"]) == {"steps"}
-    assert M.transfer_auc_label(rows) == "Tr-AUC (step-weighted)"
+    assert set(rows["transfer_auc_weighting"]) == {"curve"}
+    assert M.transfer_auc_label(rows) == "Tr-AUC (area under the plotted curve)"
+    steps = pd.DataFrame([M.run_summary(run, weighting="steps")])
+    assert M.transfer_auc_label(steps) == "Tr-AUC (step-weighted)"
     mixed = pd.DataFrame([M.run_summary(run), M.run_summary(run, weighting="episodes")])
     with pytest.raises(ValueError, match="mixes Tr-AUC weightings"):
         M.transfer_auc_label(mixed)
@@ -578,7 +636,7 @@ def test_adaptive_frequency_leaves_out_old_solutions_that_already_converge(run):
 
 
 def test_run_summary_reports_shortcut_and_old_solution():
-    s = M.run_summary(shortcut_run([OLD] * 10 + [NEW] * 20))
+    s = M.run_summary(shortcut_run([OLD] * 10 + [NEW] * 20), weighting="steps")
     assert s["transfer_auc_weighting"] == "steps"
     assert s["source_asymptote"] == pytest.approx(OLD)
     assert s["no_adaptation_performance"] == pytest.approx(OLD)

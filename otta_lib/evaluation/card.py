@@ -35,7 +35,7 @@ from otta_lib.evaluation.suite import EXPERIMENT, TASKS, SuiteTask, baseline_spe
 from otta_lib.experiments import storage
 
 NOTEBOOK = "report_card.ipynb"
-WEIGHTING = "steps"  # Tr-AUC weighting, as in the chapters' notebooks
+WEIGHTING = "curve"  # Tr-AUC weighting, as in the chapters' notebooks: the area under the plotted curve
 STUDY_SOURCES = {"exploration": "Chapter 4's exploration study (data/runs/exploration)",
                  "worldcloner": "Chapter 6's WorldCloner study (data/runs/worldcloner)"}
 _OWN_LABELS = {"ppo": "PPO", "worldcloner": "WorldCloner", "dreamerv2": "DreamerV2", "dreamerv3": "DreamerV3"}
@@ -281,7 +281,7 @@ def _poi_runs(x, y, reps: int) -> dict:
 
 def comparison_measure(t: TaskRuns) -> tuple[str, str]:
     """What the card compares on ``t``: shortcut discovery on the shortcut task (there the old path already meets
-    the efficiency threshold), step-weighted Tr-AUC elsewhere; and over which runs."""
+    the efficiency threshold), Tr-AUC (area under the plotted curve) elsewhere; and over which runs."""
     if t.task.category == "shortcut":
         return "shortcut_discovered", stats.conditioning_label("source")
     return "transfer_auc", stats.conditioning_label("thesis", "transfer_auc")
