@@ -66,6 +66,8 @@ AGENT_STYLES: dict[str, tuple[str, str]] = {
     "worldcloner-real": ("#009988", "x"),   # chapter 6's imagination ablation
     "dreamerv2": ("#F99379", "d"),
     "dreamerv3": ("#654522", "H"),
+    "dreamerv3-cr": ("#FF00FF", "+"),      # chapter 5: DreamerV3 with Curious Replay
+    "dops": ("#0000FF", "1"),              # chapter 5: Dual Objective Priority Sampling
 }
 OUTSIDE_AGENT = ("#E41A1C", "8")
 # Labels that name an agent in other words ("None (PPO)" is chapter 4's label for plain PPO).

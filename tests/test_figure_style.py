@@ -23,7 +23,7 @@ def test_every_agent_has_its_own_colour_and_marker():
     markers = [m for _, m in plots.AGENT_STYLES.values()] + [plots.OUTSIDE_AGENT[1]]
     assert len(set(colours)) == len(colours) >= 12
     assert len(set(markers)) == len(markers)
-    for name in (*METHODS, "worldcloner", "worldcloner-real", "dreamerv2", "dreamerv3"):
+    for name in (*METHODS, "worldcloner", "worldcloner-real", "dreamerv2", "dreamerv3", "dreamerv3-cr", "dops"):
         assert name in plots.AGENT_STYLES
 
 
@@ -129,6 +129,7 @@ MIN_DELTA_E = 20
 FIGURE_GROUPS = {
     "chapter 4": ["ppo", *METHODS],
     "chapter 6": ["worldcloner", "worldcloner-real", "ppo", "dreamerv2", "dreamerv3"],
+    "chapter 5": ["dreamerv3", "dreamerv3-cr", "dops"],
     "report card": list(plots.AGENT_STYLES),
 }
 
