@@ -33,6 +33,10 @@ runs) are score intervals and exact tests that hold there; :func:`excludes_null`
 decides on a zero-width interval. :mod:`otta_lib.coverage` measures each interval's real coverage at n = 3 to 30
 and declares the n from which it is trustworthy (the bootstrap of the IQM: 10 runs).
 
+Rank agreement: :func:`kendall_tau_to_reference` gives Kendall's τ between our per-agent aggregates and a fixed
+reference (the thesis's numbers), a bootstrap interval over our runs, which tests/test_rank_agreement.py finds
+trustworthy at no n it tried (:data:`KENDALL_TAU_MIN_RUNS`), and a permutation test of τ = 0 that holds at any n.
+
 Conditioning on convergence: the thesis reports Tr-AUC over "runs that converged on the first task" and
 adaptive efficiency over runs that converged on both tasks. :func:`probability_of_improvement_over` applies
 that filter by default (:data:`THESIS_CONDITIONING`) and says which in its ``conditioned_on`` column; without it
@@ -79,6 +83,9 @@ __all__ = [
     "poi_permutation_test",
     "paired_improvement",
     "excludes_null",
+    "MIN_AGENTS",
+    "KENDALL_TAU_MIN_RUNS",
+    "kendall_tau_to_reference",
 ]
 
 #: The fewest runs an interval is computed over (below it: ``nan`` bounds, "no CI").
@@ -1334,3 +1341,192 @@ def excludes_null(ci_low, ci_high, null):
         raise ValueError(f"ci_low is above ci_high ({ci_low!r} > {ci_high!r})")
     out = (high > low) & ((low > null) | (high < null))
     return bool(out) if out.ndim == 0 else out
+
+
+# --------------------------------------------------------------------------------------------------------------
+# rank agreement with a fixed reference (issue 38, point 5)
+
+
+#: The aggregates :func:`kendall_tau_to_reference` ranks the agents by, each for a block of resamples
+#: ``(resamples, runs)`` of one agent's runs. Not ``"median"``: :data:`METRICS`' median is rliable's median of
+#: per-task means, which over one task is the mean, and a caller naming it would not get a median.
+_RANK_AGGREGATES: dict[str, Callable[[np.ndarray], np.ndarray]] = {
+    "iqm": _iqm_of_each,
+    "mean": lambda r: np.mean(r, axis=1),
+}
+
+#: The fewest agents a rank correlation is computed over: over two it is +1 or -1, a coin flip.
+MIN_AGENTS = 3
+
+#: The smallest number of runs per agent from which :func:`kendall_tau_to_reference`'s percentile interval
+#: covers the truth in at least 90% of simulated studies for every process of tests/test_rank_agreement.py
+#: (8 and 11 agents, per-agent means spread as this project's are, 3 to 30 runs per agent). ``None``: at none
+#: of them -- with agents whose true aggregates lie closer together than a few runs can tell apart, our τ is
+#: pulled towards 0 and its bootstrap (which resamples those same few runs) is pulled further, so the interval
+#: misses a true agreement that exists. Read the interval there as "what our seeds would give again", not as a
+#: bound on the true τ. :func:`kendall_tau_to_reference`'s ``p_value_unrelated`` (a permutation test over the
+#: agents: exact, or over random pairings) is valid at any n.
+KENDALL_TAU_MIN_RUNS: int | None = None
+
+
+def _tau_b_along(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Kendall's τ-b along ``axis`` of batched ``x`` and ``y`` (broadcast against each other): (concordant -
+    discordant pairs) / sqrt((pairs - pairs tied in x)(pairs - pairs tied in y)), scipy's ``kendalltau``
+    (``variant="b"``) for every batch at once; ``nan`` where a side ties every pair. One kernel for the bootstrap
+    (rows of our resampled aggregates against the fixed reference) and the permutation test."""
+    x, y = np.moveaxis(np.asarray(x, dtype=float), axis, -1), np.moveaxis(np.asarray(y, dtype=float), axis, -1)
+    i, j = np.triu_indices(x.shape[-1], 1)
+    sx, sy = np.sign(x[..., i] - x[..., j]), np.sign(y[..., i] - y[..., j])
+    pairs = len(i)
+    den = np.sqrt((pairs - np.count_nonzero(sx == 0, axis=-1)) * (pairs - np.count_nonzero(sy == 0, axis=-1)))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, np.sum(sx * sy, axis=-1) / np.where(den > 0, den, 1.0), np.nan)
+
+
+def _reference_values(reference) -> dict:
+    if isinstance(reference, pd.Series):
+        reference = reference.to_dict()
+    if not isinstance(reference, Mapping) or not reference:
+        raise ValueError(f"reference must be a non-empty dict of agent -> the reference's number for it, got "
+                         f"{type(reference).__name__}")
+    out = {}
+    for agent, v in reference.items():
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise ValueError(f"reference[{agent!r}] must be a number (nan: missing), got {v!r}")
+        if math.isinf(v):
+            raise ValueError(f"reference[{agent!r}] is infinite; give a finite number, or nan where it is missing")
+        out[agent] = float(v)
+    return out
+
+
+def kendall_tau_to_reference(
+    ours: Mapping[str, Sequence[float]],
+    reference: Mapping[str, float],
+    *,
+    aggregate: str = "iqm",
+    reps: int = 2000,
+    seed: int = 0,
+    confidence: float = 0.95,
+    min_runs: int = MIN_RUNS,
+    min_agents: int = MIN_AGENTS,
+    nan_policy: str = "omit",
+    alternative: str = "two-sided",
+    resamples: int = 9999,
+) -> dict:
+    """Kendall's τ between our per-agent aggregate and a fixed reference ranking (a thesis's per-agent numbers),
+    with a percentile-bootstrap interval that carries the sampling uncertainty of our runs, and an exact test of
+    "the two rankings are unrelated".
+
+    ``ours``: agent -> that agent's per-run values on one metric and task (1-D, or ``(runs, 1)``); ``reference``:
+    agent -> the reference's number for that agent (a dict or a pandas Series), taken as fixed -- the reference's
+    own uncertainty (the thesis's seeds) is not in the interval. Both in the same direction (an efficiency
+    against an efficiency); τ > 0 means the two orders agree.
+
+    - **Agents compared**: those in both, with a finite reference and at least one run. Any other agent of
+      either side is ``dropped`` (named, sorted) and ``n_agents`` says how many remain. ``nan_policy``:
+      ``"omit"`` (default) leaves out NaN runs (the metric undefined on that run; an agent with none left is
+      dropped), ``"raise"`` rejects them. Infinite values are a ``ValueError``.
+    - **Estimate**: τ-b (``scipy.stats.kendalltau``'s default) of the agents' ``aggregate`` (``"iqm"``: the
+      25% trimmed mean of :func:`iqm`; or ``"mean"``) against the reference. τ-b counts ties on either side (the
+      thesis printing one number for several agents) as neither agreement nor disagreement and scales by the
+      untied pairs. ``nan`` with fewer than ``min_agents`` (at least 3) agents, or where a side ties every pair.
+    - **Interval**: a stratified bootstrap over runs within each agent: each of ``reps`` resamples draws every
+      agent's runs with replacement (agents in sorted order, from ``numpy.random.default_rng(seed)``; numpy's
+      global generator is left alone), recomputes each agent's aggregate and τ-b against the same reference;
+      the bounds are the percentiles at (1 - ``confidence``)/2 and its complement. ``nan`` bounds, and ``why``,
+      where any compared agent has fewer than ``min_runs`` runs (the bootstrap cannot see the spread of one or
+      two runs, so that agent's rank would look certain) or a resample ties every pair. Valid only from
+      :data:`KENDALL_TAU_MIN_RUNS` runs per agent (``None``: at none the coverage simulation tried); below, it
+      is what our seeds would give again, not a bound on the true τ.
+    - **Test**: ``p_value_unrelated`` is the p-value of H0 "our order of the agents is a random permutation of
+      the reference's" (τ = 0) over the agents, our aggregates taken as they are: Kendall's exact null
+      distribution (scipy, ``method="exact"``) without ties, else a permutation test of τ-b over pairings of
+      the reference with our aggregates (every one of the ``n_agents!`` when at most ``resamples``, else that
+      many random ones from ``seed``), ``p_exact`` saying which. ``alternative``: ``"two-sided"``,
+      ``"greater"`` (agreement) or ``"less"``. It answers "could chance give a τ this large over this many
+      agents", which the interval does not, and holds at any number of agents and runs.
+
+    Returns ``{"estimate", "ci_low", "ci_high", "n_agents", "n_runs"`` (the fewest runs of a compared agent, 0
+    with none), ``"agents"``, ``"dropped"``, ``"p_value_unrelated"``, ``"p_exact"``, ``"why"`` (empty when
+    every number is there), ``"interval"`` (``"kendall_tau_bootstrap"``)``}``. Bad input is a ``ValueError``
+    naming the value and what is allowed.
+    """
+    from scipy.stats import kendalltau, permutation_test
+
+    if not isinstance(ours, Mapping) or not ours:
+        raise ValueError(f"ours must be a non-empty dict of agent -> that agent's per-run values, got "
+                         f"{type(ours).__name__}")
+    ref = _reference_values(reference)
+    if aggregate not in _RANK_AGGREGATES:
+        raise ValueError(f"aggregate must be one of {list(_RANK_AGGREGATES)}, got {aggregate!r}")
+    _check_common(reps, seed, confidence)
+    min_runs = _check_min_runs(min_runs)
+    if isinstance(min_agents, bool) or not isinstance(min_agents, (int, np.integer)) or min_agents < MIN_AGENTS:
+        raise ValueError(f"min_agents must be an integer >= {MIN_AGENTS} (τ over two agents is +1 or -1), "
+                         f"got {min_agents!r}")
+    if nan_policy not in ("raise", "omit"):
+        raise ValueError(f"nan_policy must be 'raise' or 'omit', got {nan_policy!r}")
+    _check_test_args(alternative, resamples, seed)
+
+    runs = {}
+    for agent, raw in ours.items():
+        try:
+            v = np.asarray(raw, dtype=float)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"runs of {agent!r} are not numeric: {err}") from None
+        if v.ndim == 2 and v.shape[1] == 1:
+            v = v[:, 0]
+        if v.ndim != 1:
+            raise ValueError(f"runs of {agent!r} must be one value per run, (runs,) or (runs, 1), got shape {v.shape}")
+        if np.isinf(v).any():
+            raise ValueError(f"runs of {agent!r} contain infinite values")
+        if np.isnan(v).any() and nan_policy == "raise":
+            raise ValueError(f"runs of {agent!r} contain NaN in {int(np.isnan(v).sum())} of {v.size} runs; "
+                             "drop them or pass nan_policy='omit'")
+        runs[agent] = v[~np.isnan(v)]
+    agents = sorted((a for a in runs if a in ref and runs[a].size and not math.isnan(ref[a])), key=str)
+    dropped = sorted((set(runs) | set(ref)) - set(agents), key=str)
+    fewest = min((runs[a].size for a in agents), default=0)
+    out = dict(estimate=math.nan, ci_low=math.nan, ci_high=math.nan, n_agents=len(agents), n_runs=int(fewest),
+               agents=tuple(agents), dropped=tuple(dropped), p_value_unrelated=math.nan, p_exact=False, why="",
+               interval="kendall_tau_bootstrap")
+    if len(agents) < min_agents:
+        out["why"] = f"{len(agents)} agent(s) on both sides: τ needs at least {min_agents}"
+        return out
+    kernel = _RANK_AGGREGATES[aggregate]
+    x = np.array([kernel(runs[a][None])[0] for a in agents])
+    y = np.array([ref[a] for a in agents])
+    for side, values in (("our", x), ("the reference's", y)):
+        if np.all(values == values[0]):
+            out["why"] = f"{side} values tie every agent: τ is undefined"
+            return out
+    tied = len(np.unique(x)) < len(x) or len(np.unique(y)) < len(y)
+    if not tied:
+        res = kendalltau(x, y, method="exact", alternative=alternative)
+        out.update(estimate=float(res.statistic), p_value_unrelated=float(res.pvalue), p_exact=True)
+    else:  # Kendall's exact distribution assumes no ties: permute the pairings instead
+        exact = math.factorial(len(agents)) <= resamples
+        # one sample, the reference closed over: scipy permutes every sample given, and (k!)**2 pairings of two
+        # would only repeat the k! distinct ones (and not fit in memory from 7 agents)
+        res = permutation_test((x,), lambda a, axis=-1: _tau_b_along(np.moveaxis(a, axis, -1), y), permutation_type="pairings",
+                               vectorized=True,
+                               n_resamples=np.inf if exact else int(resamples), alternative=alternative,
+                               rng=np.random.default_rng(int(seed)))
+        out.update(estimate=float(kendalltau(x, y).statistic), p_value_unrelated=float(res.pvalue),
+                   p_exact=bool(exact))
+
+    short = [a for a in agents if runs[a].size < min_runs]
+    if short:
+        out["why"] = f"no CI: fewer than {min_runs} runs for {', '.join(map(str, short))}"
+        return out
+    rng = np.random.default_rng(seed)
+    boot = np.stack([kernel(runs[a][rng.integers(runs[a].size, size=(int(reps), runs[a].size))]) for a in agents],
+                    axis=1)
+    taus = _tau_b_along(boot, y[None])
+    if np.isnan(taus).any():
+        out["why"] = f"no CI: {int(np.isnan(taus).sum())} resample(s) tie every agent"
+        return out
+    alpha = (1.0 - confidence) / 2
+    low, high = np.percentile(taus, [100 * alpha, 100 * (1 - alpha)])
+    out.update(ci_low=float(low), ci_high=float(high))
+    return out
