@@ -27,6 +27,10 @@ REPO_TREE = {"tests/test_site.py", "tests/test_reports.py", "tests/test_report_g
              "tests/test_ledgers.py"}
 RAY = {"tests/test_ray_cluster.py", "tests/test_runner.py"}
 FIRST = ("repo-tree", "tests/test_pipeline.py", "ray", "tests/test_dops_notebook.py")
+# Chapter notebooks whose study's data has not landed yet: executed with papermill by their own tests
+# (tests/test_dops_notebook.py), never compared by nbval, which would compare outputs they do not have. (Here, not in
+# a notebooks/conftest.py: a second module named conftest shadows this one for tests that import it.)
+collect_ignore_glob = ["notebooks/drafts/*"]
 
 
 def xdist_group_of(path: Path) -> str:

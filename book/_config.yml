@@ -2,7 +2,7 @@
 # adds the landing page, the chapter pages (the committed executed notebooks, never re-executed) and _toc.yml,
 # and builds the HTML into site/. Everything the pages load is in the built folder: no request leaves the machine.
 title: "Efficient Adaptation of RL Agents to Sudden Environmental Change"
-author: "otta"
+author: "the otta developers"
 copyright: ""
 only_build_toc_files: true
 exclude_patterns: [_build, "**.ipynb_checkpoints"]
@@ -71,6 +71,8 @@ sphinx:
     nb_ipywidgets_js: {}
     html_theme_options:
       search_bar_text: "Search the book…"
+      # one search field, the sidebar's: the theme also puts one in the header bar above it (two boxes, one dialog)
+      navbar_persistent: []
       use_download_button: false
       use_fullscreen_button: true
       show_prev_next: true

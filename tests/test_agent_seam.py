@@ -52,6 +52,10 @@ def test_tables_are_bit_identical_to_the_runner_before_the_seam(name):
             differences.append(f"{path.name}: {err}")
     else:
         pytest.fail("the table is none of the runner's before the seam:\n" + "\n".join(differences))
+    # Detections record the transition they fired on since ce7b6a1, after the reference: every detection has one,
+    # and the rest of the manifest's extras is the reference's
+    fired = [detection.pop("transition", None) for detection in attrs.get("detections", [])]
+    assert all(isinstance(record, dict) and "action" in record for record in fired)
     assert attrs == case["attrs"]
 
 

@@ -4,7 +4,7 @@ partial sweep (no DOPS run), which must still execute and say what is missing.
 
 The draft is not in the book (``otta_lib.reports.CHAPTERS``) until its ``small`` data lands, so it is executed
 here with the library's all-or-nothing runner (:func:`otta_lib.reports.run_notebook`), as ``execute_notebook``
-executes a chapter. nbval never collects it (``notebooks/conftest.py``), so this file reads nothing nbval rewrites.
+executes a chapter. nbval never collects it (the root ``conftest.py``), so this file reads nothing nbval rewrites.
 """
 
 from __future__ import annotations

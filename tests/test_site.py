@@ -655,6 +655,15 @@ def test_every_page_offers_its_executed_notebook(site, served):
             assert urllib.request.urlopen(f"{served}/{href}", timeout=10).read() == notebook.read_bytes(), href
 
 
+def test_every_page_has_one_search_field(site):
+    """One search box per page, the sidebar's (the theme also put one in the header bar above it: two boxes that
+    open one dialog)."""
+    root, _ = site
+    for page in [c.page for c in BUILT] + [c.stem for c in CARDS] + ["index"]:
+        html = (root / f"{page}.html").read_text()
+        assert html.count('class="btn search-button-field') == 1, page
+
+
 def test_print_hides_the_code_toggles(served, browser):
     """Printed, a chapter shows its results: the code toggles and the code they fold are hidden, the ledger cards
     and figures are not."""
