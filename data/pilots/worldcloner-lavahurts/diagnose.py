@@ -11,6 +11,11 @@ one more SB3 callback that records, at the end of every real rollout (1,536 real
 - how the rollout's episodes ended: goal, lava (terminated without reward) or time-out (truncated);
 - SB3's statistics of the update before it (approx. KL, clip fraction, entropy and value losses).
 
+``--raw-advantages`` is a counterfactual, not the shipped agent: SB3 normalises the advantages of every minibatch
+(``normalize_advantage=True``, the thesis's default); once every return is 0 that scales the critic's noise up to
+a full-size policy gradient. With the flag, every update from the injection on takes the raw advantages (the
+source phase is the shipped run's). Its runs are ``runs/AGENT-raw-advantages-sSEED``.
+
     PYTHONPATH=$PWD python data/pilots/worldcloner-lavahurts/diagnose.py AGENT SEED [--post STEPS]
 
 writes ``runs/AGENT-sSEED.csv`` (one row per rollout) and ``runs/AGENT-sSEED.json`` (the record). One torch
@@ -42,6 +47,7 @@ class RolloutDiagnostics(BaseCallback):
 
     def __init__(self):
         super().__init__()
+        self.raw_advantages_from = None  # env step from which PPO's updates take unnormalised advantages
         self.rows: list[dict] = []
         self._outcomes = dict.fromkeys(("goal", "lava", "timeout"), 0)
 
@@ -82,6 +88,8 @@ class RolloutDiagnostics(BaseCallback):
                **{f"update_{k}": float(v) for k, v in stats.items()}}
         self.rows.append(row)
         self._outcomes = dict.fromkeys(self._outcomes, 0)
+        if self.raw_advantages_from is not None and model.num_timesteps >= self.raw_advantages_from:
+            model.normalize_advantage = False  # the update after this rollout, and every later one
 
 
 def shipped_spec(agent: str, seed: int, post_steps: int):
@@ -101,12 +109,16 @@ def main() -> None:
     parser.add_argument("agent", choices=("ppo", "worldcloner-real", "worldcloner"))
     parser.add_argument("seed", type=int)
     parser.add_argument("--post", type=int, default=500_000, help="post-novelty env steps (default 500,000, the shipped runs')")
+    parser.add_argument("--raw-advantages", action="store_true",
+                        help="a counterfactual: PPO without SB3's per-minibatch advantage normalisation")
     args = parser.parse_args()
     torch.set_num_threads(1)
     spec = shipped_spec(args.agent, args.seed, args.post)
     family, config = get_family(spec.agent), spec.agent_config()
     agent = family.build(spec, config)
     diagnostics = RolloutDiagnostics()
+    if args.raw_advantages:
+        diagnostics.raw_advantages_from = spec.pre_steps
     agent.callbacks.append(diagnostics)
     recorder = EpisodeRecorder(spec, agent, family.make_eval_env(spec, config), progress=False)
     start, cpu = time.perf_counter(), time.process_time()
@@ -124,9 +136,9 @@ def main() -> None:
     same = (ours["ret"].to_numpy()[:n] == shipped["ret"].to_numpy()[:n]) & \
         (ours["length"].to_numpy()[:n] == shipped["length"].to_numpy()[:n])
     OUT.mkdir(parents=True, exist_ok=True)
-    name = f"{args.agent}-s{args.seed}"
+    name = f"{args.agent}{'-raw-advantages' if args.raw_advantages else ''}-s{args.seed}"
     head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=HERE).stdout.strip()
-    record = {"run": name, "spec": spec.as_dict(), "commit": head, "cpu_s": time.process_time() - cpu,
+    record = {"run": name, "spec": spec.as_dict(), "raw_advantages_from": diagnostics.raw_advantages_from, "commit": head, "cpu_s": time.process_time() - cpu,
               "wall_s": time.perf_counter() - start, "episodes": int(len(ours)),
               "prefix_episodes_identical": int(n if same.all() else np.argmin(same)), "prefix_episodes": int(n),
               "cpu": storage.cpu_model(),
