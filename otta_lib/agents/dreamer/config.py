@@ -89,12 +89,12 @@ SMALL_SCHEDULE = dict(batch_size=16, seq_len=32, horizon=15, train_ratio=8.0, pr
 #:   compute-starved, at 8 (1,453 updates in 100k steps).
 #:
 #: What the pilot measured at this setting (seed-for-seed the PPO runs' seeds; bar = 95% of PPO's converged return;
-#: goal = half of PPO's median env steps to the bar): LavaShortcutMaze-6x6 reached the bar at 15.5k, 13.9k, 21.0k and
-#: 19.6k env steps (4 of 4 seeds; goal 20.9k, so 3 of 4 within it), DoorKey-6x6 at 106k, 119k and 150k (3 of 3; goal
-#: 179k), at 24-34 CPU-min per 100k env steps under load; dm_control cartpole balance did NOT reach it in 120k on 2
-#: of 2 seeds (returns 544 and 571 at 100-120k and rising; goal 82k; ~42 CPU-min per 100k). So on the grids the
-#: preset meets the step goal on 6 of the 7 seeds run so far and sits at the CPU goal's edge; on cartpole it misses
-#: both.
+#: goal = half of PPO's median env steps to the bar): LavaShortcutMaze-6x6 reached the bar at 15.5k, 13.9k, 21.0k,
+#: 19.6k and 23.5k env steps (5 of 5 seeds; goal 20.9k, so 3 of 5 within it), DoorKey-6x6 at 106k, 119k, 150k and
+#: 124k (4 of 4; goal 179k, all within it), at 24-34 CPU-min per 100k env steps under load (DoorKey's median 29);
+#: dm_control cartpole balance did NOT reach it in 120k on 2 of 2 seeds (returns 544 and 571 at 100-120k and rising;
+#: goal 82k; ~42 CPU-min per 100k). So on the grids the preset meets the step goal on 7 of the 9 seeds run so far and
+#: sits at the CPU goal's edge; on cartpole it misses both.
 #: The pilot's table (data/pilots/dreamer-small/table.csv) is the current count; fewer than the issue's 5 seeds per
 #: task so far.
 V3_SMALL = dict(wm_lr=1e-3, actor_lr=3e-4, critic_lr=3e-4, train_ratio=32.0)
