@@ -53,7 +53,7 @@ def summarise(name: str, rows: pd.DataFrame, record: dict) -> dict:
             "entropy_at_end": float(last["entropy"].mean()),
             "value_at_start_at_end": float(last["value_at_start"].mean()),
             "identical_to_shipped_episodes": record.get("prefix_episodes_identical"),
-            "cpu": record.get("cpu", "AuthenticAMD AMD EPYC")}
+            "cpu": record.get("cpu", "not recorded")}
 
 
 def main() -> None:
