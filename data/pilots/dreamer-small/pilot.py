@@ -44,7 +44,13 @@ CANDIDATES = {
     # cartpole balance is still rising at 120k on lr10-r32 (2 of 2 seeds): does twice the replay per env step buy
     # the env steps back, at about twice the CPU per env step?
     "lr10-r64": dict(RATES_X10, train_ratio=64.0),
+    # Chapter 6's DreamerV2 column (issue 33, item 4): V2's own small preset (its rates x10, gamma 0.95, ratio 4;
+    # config.V2_SMALL_ATARI) never learnt DoorKey-6x6 in 800k steps (5 of 5 seeds at return <= 0.07). Does V3's
+    # lesson -- four to eight times the replay per env step -- carry over to V2?
+    "v2-r32": dict(train_ratio=32.0),
 }
+# The agent each candidate is a preset of; every other candidate is DreamerV3's.
+CANDIDATE_AGENTS = {"v2-r32": "dreamerv2"}
 
 # task -> (chapter sweep, novelty, env budget in env steps, window in episodes). PPO's median steps to the bar
 # over its 5 shipped small runs (analyse.py): LavaShortcutMaze-6x6 42k (one seed never), DoorKey-6x6 358k
@@ -80,6 +86,11 @@ QUEUES["grid-first"] = ([("lr10-r32", "lava", 2), ("lr10-r32", "doorkey", 1), ("
 QUEUES["doorkey-then-cartpole"] = ([("lr10-r32", "doorkey", 3), ("lr10-r32", "doorkey", 4),
                                     ("lr10-r64", "cartpole", 0)] + QUEUES["main"])
 
+# Session of 2026-12-25: DreamerV2 at ratio 32 on the two grids of chapter 6 (lava first: cheapest), then DoorKey's
+# fifth V3 seed.
+QUEUES["v2-then-doorkey"] = ([("v2-r32", "lava", 0), ("v2-r32", "doorkey", 0), ("v2-r32", "lava", 1),
+                              ("lr10-r32", "doorkey", 4), ("v2-r32", "doorkey", 1)] + QUEUES["main"])
+
 
 class Converged(Exception):
     """Raised by the recorder to end a run early once it has reached the bar and held it long enough."""
@@ -94,7 +105,7 @@ def source_spec(candidate: str, task: str, seed: int):
 
     experiment, novelty, budget, _ = TASKS[task]
     base = next(s for s in sweep(experiment, "small") if s.novelty == novelty and s.agent == "ppo" and s.seed == seed)
-    return replace(base, agent="dreamerv3", pre_steps=budget, post_steps=1, eval_every=10**9,
+    return replace(base, agent=CANDIDATE_AGENTS.get(candidate, "dreamerv3"), pre_steps=budget, post_steps=1, eval_every=10**9,
                    agent_kwargs={"preset": "small", **CANDIDATES[candidate]})
 
 
