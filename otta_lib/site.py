@@ -73,6 +73,17 @@ class BookChapter:
     about: str  # one line for its card (MyST: it may cite the bibliography)
 
     @property
+    def label(self) -> str:
+        """The short form the sidebar, the prev/next links and the landing page's tables use."""
+        return f"Chapter {self.number} — {self.short}"
+
+    @property
+    def heading(self) -> str:
+        """The chapter's one long name, its notebook's title: the short form, then the thesis's chapter title (a
+        landing card shows the two parts as its header and its bold line), so sidebar, page and card read as one."""
+        return f"{self.label}: {self.title}"
+
+    @property
     def page(self) -> str:
         """The page's name in the book (the notebook's stem for a built chapter)."""
         if self.key in CHAPTERS:
@@ -735,7 +746,7 @@ def card_page(notebook_path: Path, figures_dir: Path, out_dir: Path, labels: dic
 def planned_page(chapter: BookChapter, out_dir: Path) -> Path:
     page = out_dir / f"{chapter.page}.md"
     page.write_text(
-        f"# Chapter {chapter.number} — {chapter.short} (planned)\n\n"
+        f"# {chapter.heading} (planned)\n\n"
         f"```{{admonition}} Planned\n:class: otta-planned\nThe notebook of Chapter {chapter.number}, "
         f"*{chapter.title}*, is not built yet: this chapter has no figures, tables or claims ledger here.\n```\n\n"
         f"{chapter.about}\n", encoding="utf-8")
@@ -925,12 +936,12 @@ def _counts_text(ledger: list[dict]) -> str:
 
 def _card(chapter: BookChapter, summary: dict | None) -> str:
     if summary is None:
-        return (f":::{{grid-item-card}} Chapter {chapter.number} — {chapter.short}\n:class-card: otta-card "
+        return (f":::{{grid-item-card}} {chapter.label}\n:class-card: otta-card "
                 f"otta-card-planned\n\n**{chapter.title}**\n\n{chapter.about}\n\n"
                 f'<span class="otta-badge otta-badge-planned">planned</span>\n:::\n')
     ledger = summary["ledger"] or []
     info = summary["provenance"]
-    return (f":::{{grid-item-card}} Chapter {chapter.number} — {chapter.short}\n:link: {chapter.page}\n"
+    return (f":::{{grid-item-card}} {chapter.label}\n:link: {chapter.page}\n"
             f":link-type: doc\n:class-card: otta-card otta-card-built\n\n**{chapter.title}**\n\n{chapter.about}\n\n"
             f'<span class="otta-badge otta-badge-built">{_esc(summary["scale"])} scale · {info["runs"]} runs</span>'
             f"\n\n{len(ledger)} claims: {_counts_text(ledger)}.\n:::\n")
@@ -959,8 +970,7 @@ def _ledger_cards(rows: list[tuple[BookChapter, dict | None]]) -> str:
     card linking to the section of its chapter's page that holds the evidence. One HTML block (no blank line)."""
     parts = []
     for chapter, summary in rows:
-        title = f"Chapter {chapter.number} — {chapter.short}"
-        link = f'<a href="{chapter.page}.html">{_esc(title)}</a>'
+        link = f'<a href="{chapter.page}.html">{_esc(chapter.label)}</a>'
         if summary is None:
             parts.append(f'<p class="otta-ledger-chapter otta-ledger-planned">{link}: planned, no claims '
                          "ledger yet</p>")
@@ -1063,7 +1073,7 @@ def write_book_source(src: Path, notebooks_dir: Path, figures_dir: Path, runs_ro
     bibliography_page(src)
     # short titles in the sidebar and prev/next; the page's own heading stays its title
     parts = [{"caption": "Chapters",
-              "chapters": [{"file": c.page, "title": f"Chapter {c.number} — {c.short}"
+              "chapters": [{"file": c.page, "title": c.label
                             + ("" if c.page in built else " (planned)")} for c in BOOK_CHAPTERS]}]
     if cards:
         parts.append({"caption": "Report cards",

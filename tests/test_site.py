@@ -449,7 +449,7 @@ def test_chapter_page_reads_as_a_book_chapter(site, served, browser, shots, chap
     root, _ = site
     seen = _visit(browser, served, f"{chapter.page}.html")
     assert seen["title"].startswith(f"Chapter {chapter.number}") and "Notebook" not in seen["title"]
-    assert seen["h1"].startswith(f"Chapter {chapter.number}")
+    assert seen["h1"].startswith(chapter.heading), seen["h1"]  # one name: the sidebar's label, then the title
     assert len(seen["sidebar"]) >= len(BOOK_CHAPTERS) and seen["search"]
     index = BOOK_CHAPTERS.index(chapter)
     assert seen["prev"] and seen["prev"].endswith(f"/{BOOK_CHAPTERS[index - 1].page}.html" if index else "/index.html")
@@ -759,6 +759,25 @@ def test_a_sphinx_warning_fails_the_build(tmp_path, monkeypatch):
 
 
 # ------------------------------------------------------------------------------------- citations, without a build
+@pytest.mark.parametrize("chapter", BOOK_CHAPTERS, ids=lambda c: c.key)
+def test_a_chapter_has_one_name_its_notebook_title(chapter):
+    """Issue 38: a chapter showed three names (the sidebar's, the notebook's own subtitle, the thesis's title on its
+    card). Its notebook -- built or draft -- is titled with the one long name, whose prefix is the sidebar's label
+    and whose rest is the thesis's chapter title as its LaTeX has it."""
+    assert chapter.heading == f"{chapter.label}: {chapter.title}" and chapter.label.startswith("Chapter ")
+    tex = "\n".join(p.read_text(encoding="utf-8") for p in (REPO.parent / "shared/thesis").rglob("*.tex")) \
+        if (REPO.parent / "shared/thesis").is_dir() else None
+    if tex is not None:
+        assert " ".join(chapter.title.split()) in " ".join(tex.split()), chapter.title
+    found = [p for p in (NOTEBOOKS / f"{chapter.page}.ipynb", NOTEBOOKS / "drafts" / f"{chapter.page}.ipynb")
+             if p.exists()]
+    if chapter.key in CHAPTERS:
+        assert found
+    for path in found:
+        first = next(c.source for c in nbformat.read(path, as_version=4).cells if c.cell_type == "markdown")
+        assert first.splitlines()[0] == f"# {chapter.heading}", path
+
+
 def test_plain_text_citations_and_eq_4_1_become_links_outside_code_and_headings():
     from otta_lib.site import link_html, link_text
 
