@@ -114,7 +114,7 @@ def test_the_huber_critic_loss_is_eq_5_2_against_hand_values():
     agent = DreamerAgent(vec(Chain), config, 0)
     agent.learn(80, FakeRecorder())
     _, batch = agent.replay.sample(config.batch_size, agent.rng)
-    imagined = agent._imagine(*agent._world_model_step(batch)[:3])
+    imagined = agent._imagine(*agent.world_model_step(batch)[:3])
     mean = agent.critic.mean_of(imagined.critic_out).detach()
     delta = (mean - imagined.returns.detach()).numpy()
     # 0.5 δ² where |δ| <= 1, |δ| - 0.5 beyond

@@ -280,7 +280,7 @@ def test_the_actor_loss_from_imagination_equals_a_fresh_actor_pass(make_venv):
     agent = DreamerAgent(make_venv(), DreamerConfig.v3("smoke", prefill=64, train_ratio=8.0), 0)
     agent.learn(80, FakeRecorder())
     _, batch = agent.replay.sample(agent.config.batch_size, agent.rng)
-    imagined = agent._imagine(*agent._world_model_step(batch)[:3])
+    imagined = agent._imagine(*agent.world_model_step(batch)[:3])
     assert imagined.policy_entropy is not None
     assert (imagined.policy_logp is not None) == agent.discrete
 
@@ -306,13 +306,13 @@ def test_discrete_dynamics_backprop_gives_the_actor_a_gradient():
     agent = DreamerAgent(vec(Chain), config, 0)
     agent.learn(80, FakeRecorder())
     _, batch = agent.replay.sample(config.batch_size, agent.rng)
-    imagined = agent._imagine(*agent._world_model_step(batch)[:3])
+    imagined = agent._imagine(*agent.world_model_step(batch)[:3])
     agent.actor.zero_grad(set_to_none=True)
     loss, _ = agent._actor_loss(imagined)
     loss.backward()
     # the entropy alone has a gradient too: measure the return's part by switching the entropy off
     agent.actor.zero_grad(set_to_none=True)
-    imagined = agent._imagine(*agent._world_model_step(batch)[:3])
+    imagined = agent._imagine(*agent.world_model_step(batch)[:3])
     (-(imagined.weights * imagined.returns / agent._scale).mean()).backward()
     norm = torch.sqrt(sum((p.grad ** 2).sum() for p in agent.actor.parameters() if p.grad is not None))
     assert float(norm) > 0.0
@@ -325,7 +325,7 @@ def test_imagination_discounts_by_the_continue_heads_mode_in_v3_and_its_probabil
     agent = DreamerAgent(vec(Chain), config, 0)
     agent.learn(80, FakeRecorder())
     _, batch = agent.replay.sample(config.batch_size, agent.rng)
-    h, z, cont = agent._world_model_step(batch)[:3]
+    h, z, cont = agent.world_model_step(batch)[:3]
     imagined = agent._imagine(h, z, cont)
     imagined_cont = imagined.continues[1:]
     binary = bool(((imagined_cont == 0) | (imagined_cont == 1)).all())

@@ -77,7 +77,7 @@ def test_sample_weights_scale_the_world_model_loss_as_specified(shape):
     agent.learn(100, FakeRecorder())
     agent.replay.selector = Weighted(CONFIG.seq_len, weight)
     _, batch = agent.replay.sample(CONFIG.batch_size, agent.rng)
-    feedback = agent._world_model_step(batch)[3]
+    feedback = agent.world_model_step(batch)[3]
     per_step = feedback["wm_loss"]
     expected = (per_step * (weight[:, None] if weight.ndim == 1 else weight)).mean()
     assert agent.last_metrics["wm_loss"] == pytest.approx(float(expected), rel=1e-5)

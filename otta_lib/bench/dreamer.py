@@ -132,7 +132,7 @@ def measure(size: str, task: str, updates: int = 10, prefill: int = 2048, thread
 
     def wm_only():
         _, batch = agent.replay.sample(config.batch_size, agent.rng)
-        agent._world_model_step(batch)
+        agent.world_model_step(batch)
 
     full = agent._update          # the whole update as a run makes it, the selector's feedback included
 

@@ -14,7 +14,7 @@ terminal flags and the 42 concept labels; episodes are split 95/5 into train and
 as ``seed{S}/dataset.npz`` (compressed) with ``dataset.json``.
 
 **Pre-training** (:func:`pretrain`): the world model with its bottleneck -- encoder, RSSM, bottleneck, decoder,
-reward and continue heads, on the agent's own loss (``DreamerAgent._world_model_step``) -- for ``epochs`` passes
+reward and continue heads, on the agent's own loss (``DreamerAgent.world_model_step``) -- for ``epochs`` passes
 over the train split, on sequences shifted at random (:func:`random_shift`: reflection padding by ``pad`` pixels,
 then a random crop back to the image size, as the thesis's augmentation; one shift per sequence, so its frames
 stay consistent with each other). The validation split is scored ``validations_per_epoch`` times per epoch (and
@@ -788,7 +788,7 @@ def pretrain(agent, data: dict, config: PretrainConfig, seed: int) -> list[dict]
     for epoch in range(config.epochs):
         for step in range(1, per_epoch + 1):
             starts = rng.integers(0, n_train - c.seq_len + 1, size=c.batch_size)
-            agent._world_model_step(_batch(train, starts, c.seq_len, rng, config.pad))
+            agent.world_model_step(_batch(train, starts, c.seq_len, rng, config.pad))
             losses.append(agent.last_metrics["wm_loss"])
             if step in checks:
                 curve.append({"epoch": epoch + step / per_epoch, "update": agent.wm_updates,

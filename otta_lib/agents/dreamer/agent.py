@@ -459,7 +459,7 @@ class DreamerAgent:
         starts, batch = self.replay.sample(self.config.batch_size, self.rng)
         if self.replay_record is not None:
             self.replay_record.on_sample(batch["rows"])
-        h, z, cont, feedback = self._world_model_step(batch)
+        h, z, cont, feedback = self.world_model_step(batch)
         td, split_feedback = self._behaviour_step(h, z, cont, batch.get("source"))
         feedback["td_error"] = td
         for name, value in split_feedback.items():
@@ -486,9 +486,11 @@ class DreamerAgent:
                 values.clear()
             self.diagnostics.append(row)
 
-    def _world_model_step(self, batch: dict):
-        """V3 eq. 5: prediction losses + balanced KL with free bits, plus the bottleneck's aux losses; with
-        ``batch["weight"]`` ((B,) or (B, T)) the mean over steps is weighted by it.
+    def world_model_step(self, batch: dict):
+        """One gradient step of the world model on a replayed ``batch`` (the replay's ``sample`` layout): V3 eq. 5,
+        prediction losses + balanced KL with free bits, plus the bottleneck's aux losses; with ``batch["weight"]``
+        ((B,) or (B, T)) the mean over steps is weighted by it. Public because the world model is also trained on
+        its own, off any env: chapter 7's offline pre-training and the update benchmark call it.
 
         Returns the posterior states and continue flags (detached, the imagination's start states) and the
         selector's per-step feedback, (B, T) numpy arrays (:data:`~.replay.FEEDBACK`, without ``td_error``).
