@@ -63,6 +63,7 @@ bench: $(STAMP)
 	$(VENV)/bin/otta bench exploration
 	$(VENV)/bin/otta bench dreamer
 	$(VENV)/bin/otta bench dreamer-selectors
+	$(VENV)/bin/otta bench cbwm
 	$(VENV)/bin/otta bench imports
 
 # DreamerV3 gradient steps/s against sheeprl 0.8.4 (XS, batch 16x64, 2 threads) on its dummy env and dm_control

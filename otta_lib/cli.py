@@ -64,6 +64,10 @@ def _bench(args) -> int:
         from otta_lib.bench.dreamer import selectors as bench_selectors
 
         return bench_selectors(out=args.out or "data/bench/dreamer_selectors.json", repeats=args.repeats or 3)
+    if args.target == "cbwm":
+        from otta_lib.bench.cbwm import main as bench_cbwm
+
+        return bench_cbwm(out=args.out or "data/bench/cbwm.json", repeats=args.repeats or 3)
     if args.target == "observation":
         from otta_lib.bench.observation import main as bench_observation
 
@@ -258,7 +262,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="a JSON list instead of one id per line")
     p = command("bench", "run a benchmark and write its JSON table", _bench)
     p.add_argument("target", choices=["novgrid", "observation", "runner", "worldcloner", "exploration", "dreamer",
-                                       "dreamer-selectors", "imports"],
+                                       "dreamer-selectors", "cbwm", "imports"],
                    help="what to time")
     p.add_argument("--steps", type=int, default=None,
                    help="novgrid / observation: env steps per timed repeat (default: 2000 / 20000)")
