@@ -68,6 +68,9 @@ AGENT_STYLES: dict[str, tuple[str, str]] = {
     "dreamerv3": ("#654522", "H"),
     "dreamerv3-cr": ("#FF00FF", "+"),      # chapter 5: DreamerV3 with Curious Replay
     "dops": ("#0000FF", "1"),              # chapter 5: Dual Objective Priority Sampling
+    "bwm": ("#C2B280", "2"),               # chapter 7: the bottleneck, neither loss
+    "bwm-o": ("#E68FAC", "3"),             # chapter 7: the bottleneck with the orthogonality loss
+    "cbwm": ("#9932CC", "4"),              # chapter 7: Concept Bottleneck World Model (both losses)
 }
 OUTSIDE_AGENT = ("#E41A1C", "8")
 # Labels that name an agent in other words ("None (PPO)" is chapter 4's label for plain PPO).

@@ -1313,13 +1313,20 @@ def paired_improvement(a, b, *, confidence: float = 0.95, alternative: str = "tw
     if untied == 0:
         return out
     low, high = _wilson(np.int64(wins), np.int64(untied), z)
+    sign_p = float(binomtest(wins, untied, 0.5, alternative=alternative).pvalue)
     nonzero = d[d != 0]
+    if untied == 1:
+        # Two sign flips, the observed one the more extreme in its own direction (scipy's permutation_test needs
+        # at least two observations): p = 1/2 one-sided in the observed direction, else 1.
+        toward = (alternative == "greater" and nonzero[0] > 0) or (alternative == "less" and nonzero[0] < 0)
+        out.update(estimate=float(wins), ci_low=float(low), ci_high=float(high), sign_p_value=sign_p,
+                   wilcoxon_p_value=0.5 if toward else 1.0)
+        return out
     exact = 2 ** untied <= resamples
     signed_rank = permutation_test((nonzero,), _signed_rank_along, permutation_type="samples", vectorized=True,
                                    n_resamples=np.inf if exact else int(resamples), alternative=alternative,
                                    rng=np.random.default_rng(int(seed)))
-    out.update(estimate=wins / untied, ci_low=float(low), ci_high=float(high),
-               sign_p_value=float(binomtest(wins, untied, 0.5, alternative=alternative).pvalue),
+    out.update(estimate=wins / untied, ci_low=float(low), ci_high=float(high), sign_p_value=sign_p,
                wilcoxon_p_value=float(signed_rank.pvalue))
     return out
 

@@ -23,7 +23,8 @@ def test_every_agent_has_its_own_colour_and_marker():
     markers = [m for _, m in plots.AGENT_STYLES.values()] + [plots.OUTSIDE_AGENT[1]]
     assert len(set(colours)) == len(colours) >= 12
     assert len(set(markers)) == len(markers)
-    for name in (*METHODS, "worldcloner", "worldcloner-real", "dreamerv2", "dreamerv3", "dreamerv3-cr", "dops"):
+    for name in (*METHODS, "worldcloner", "worldcloner-real", "dreamerv2", "dreamerv3", "dreamerv3-cr", "dops", "bwm",
+                 "bwm-o", "cbwm"):
         assert name in plots.AGENT_STYLES
 
 
@@ -130,6 +131,7 @@ FIGURE_GROUPS = {
     "chapter 4": ["ppo", *METHODS],
     "chapter 6": ["worldcloner", "worldcloner-real", "ppo", "dreamerv2", "dreamerv3"],
     "chapter 5": ["dreamerv3", "dreamerv3-cr", "dops"],
+    "chapter 7": ["dreamerv3", "bwm", "bwm-o", "cbwm"],
     "report card": list(plots.AGENT_STYLES),
 }
 

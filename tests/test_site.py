@@ -769,10 +769,10 @@ def test_a_chapter_has_one_name_its_notebook_title(chapter):
         if (REPO.parent / "shared/thesis").is_dir() else None
     if tex is not None:
         assert " ".join(chapter.title.split()) in " ".join(tex.split()), chapter.title
-    found = [p for p in (NOTEBOOKS / f"{chapter.page}.ipynb", NOTEBOOKS / "drafts" / f"{chapter.page}.ipynb")
-             if p.exists()]
-    if chapter.key in CHAPTERS:
-        assert found
+    found = sorted({*NOTEBOOKS.glob(f"[0-9][0-9]_{chapter.key}.ipynb"),
+                    *(NOTEBOOKS / "drafts").glob(f"[0-9][0-9]_{chapter.key}.ipynb")})
+    if chapter.key in CHAPTERS or chapter.key in ("dops", "cbwm"):   # the built ones and the drafts
+        assert found, chapter.key
     for path in found:
         first = next(c.source for c in nbformat.read(path, as_version=4).cells if c.cell_type == "markdown")
         assert first.splitlines()[0] == f"# {chapter.heading}", path

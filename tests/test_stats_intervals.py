@@ -191,6 +191,15 @@ def test_paired_improvement_leaves_identical_seeds_out_of_the_decision():
     assert same["sign_p_value"] == 1.0 and same["wilcoxon_p_value"] == 1.0
 
 
+@pytest.mark.parametrize("alternative, expected", [("greater", 0.5), ("less", 1.0), ("two-sided", 1.0)])
+def test_paired_improvement_with_one_untied_seed_enumerates_its_two_sign_flips(alternative, expected):
+    # scipy's permutation_test refuses one observation; the exact test over the 2 flips is 1/2 toward the data
+    r = S.paired_improvement([0.5, 0.9, 0.9], [0.4, 0.9, 0.9], alternative=alternative)
+    assert (r["wins"], r["losses"], r["ties"], r["estimate"]) == (1, 0, 2, 1.0)
+    assert r["wilcoxon_p_value"] == expected and (r["ci_low"], r["ci_high"]) == S.wilson_interval(1, 1)
+    assert r["sign_p_value"] == pytest.approx(expected)   # the binomial test of 1 win in 1 says the same
+
+
 # -- no decision on a degenerate interval ---------------------------------------------------------------------------
 
 
