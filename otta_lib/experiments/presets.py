@@ -3,7 +3,7 @@
 ``paper`` is the thesis's configuration (appendix: PPO Configuration; Environment Details: DoorKeyChange 8×8,
 5M steps before and 3M after the novelty; 10 seeds × 5 parallel envs on MiniGrid). ``small`` keeps the task and
 the agent but shrinks the grid to 6×6 (the smallest two-key DoorKey where neither key can wall off the other)
-and the budget to 500k steps before and 300k after the novelty.
+and the budget to 900k steps before and 300k after the novelty, 10 seeds.
 """
 
 from __future__ import annotations
@@ -16,8 +16,12 @@ _NOVGRID = {
     "smoke": dict(size=6, pre_steps=1024, post_steps=1024, n_envs=2, eval_every=1024, eval_episodes=1,
                   max_episode_steps=50, agent_kwargs={"n_steps": 256, "batch_size": 128, "n_epochs": 2},
                   seeds=(0, 1)),
-    "small": dict(size=6, pre_steps=500_000, post_steps=300_000, n_envs=4, eval_every=40_000, eval_episodes=5,
-                  agent_kwargs={"n_steps": 512}, seeds=(0, 1, 2, 3, 4)),
+    # 900k before the injection: chapter 3's PPO (4 sub-envs, 512-step rollouts) on the DoorKey-6x6 source reached
+    # the bar (last-100 mean >= 0.9079, 95% of its best converged return) at 256k-787k env steps in 9 of 10 seeds
+    # and never in 1.2M in one (data/pilots/ppo-doorkey-budget, issue 34); at 500k 7 of 10 had. 900k is a sixth
+    # above the slowest converging seed, so "re-converges after the novelty" is asked of runs that converged before.
+    "small": dict(size=6, pre_steps=900_000, post_steps=300_000, n_envs=4, eval_every=40_000, eval_episodes=5,
+                  agent_kwargs={"n_steps": 512}, seeds=tuple(range(10))),
     "paper": dict(size=8, pre_steps=5_000_000, post_steps=3_000_000, n_envs=5, eval_every=100_000,
                   eval_episodes=10, agent_kwargs={}, seeds=tuple(range(10))),
 }
@@ -32,8 +36,12 @@ def novgrid_sweep(scale: str) -> list[RunSpec]:
 
 
 # Chapter 6: WorldCloner, PPO and DreamerV2 on DoorKeyChange (DoorKey), LavaProof and LavaHurts
-# (LavaShortcutMaze). All agents act in the same number of real envs (3) for the same env steps, WorldCloner adding
-# 2 imagined columns after detection (η = 0.6). ``agent_kwargs`` are PPO's (both PPO agents), ``dreamer_kwargs``
+# (LavaShortcutMaze). All agents act in the same number of real envs for the same env steps. At ``small`` that is
+# chapter 3's PPO configuration, 4 sub-envs and 512-step rollouts (one PPO baseline for chapters 3, 4 and 6 at a
+# scale, issue 34: with 3 sub-envs PPO converged on DoorKeyChange in 2 of 5 runs here against 5 of 5 in chapter 3),
+# so WorldCloner adds 3 imagined columns after detection: η = 4/7 = 0.571, the nearest to the thesis's 0.6 that
+# 4 real columns allow (0.6 exactly needs 6 real columns, which changes PPO's rollout). ``smoke`` and ``paper``
+# keep 3 real and 2 imagined columns (η = 0.6). ``agent_kwargs`` are PPO's (both PPO agents), ``dreamer_kwargs``
 # DreamerV2's: its size preset of the same name (``small``: train ratio 4, see otta_lib.agents.dreamer.config).
 _WORLDCLONER = {
     "smoke": dict(sizes={"DoorKeyChange": 6, "LavaProof": 6, "LavaHurts": 6},
@@ -41,15 +49,18 @@ _WORLDCLONER = {
                   n_envs=3, eval_every=768, eval_episodes=1, max_episode_steps=40,
                   agent_kwargs={"n_steps": 128, "batch_size": 64, "n_epochs": 1}, seeds=(0,),
                   dreamer_kwargs={"preset": "smoke", "train_ratio": 8.0}),
-    # DoorKey-6x6 needs about 500k steps for PPO to converge (the NovGrid study); the lava maze is a fixed layout.
-    # LavaHurts: PPO learns the lava path in under 30k steps (3-seed pilot: last-100 return 0.992-0.993 at 30k);
-    # after 300k on it, none of the five first small runs recovered in 300k post-novelty steps (return 0), and
-    # in a 30k + 500k pilot 2 of 3 seeds found the long path (after ~100k and ~250k), one did not.
+    # DoorKeyChange: 900k before the injection, as in chapter 3 (PPO's budget pilot: 9 of 10 seeds converge by
+    # 787k, one never in 1.2M; the thesis injects "well after all agents had converged"); the lava maze is a fixed
+    # layout. LavaHurts: PPO learns the lava path in under 30k steps (3-seed pilot: last-100 return 0.992-0.993 at
+    # 30k); after 300k on it, none of the five first small runs recovered in 300k post-novelty steps (return 0), and
+    # in a 30k + 500k pilot 2 of 3 seeds found the long path (after ~100k and ~250k), one did not. Whether a run
+    # recovers there is close to a draw for every agent of this chapter (3 of 10 PPO seeds; SB3's per-minibatch
+    # advantage normalisation once every return is 0, data/pilots/worldcloner-lavahurts): 10 seeds, not 5.
     "small": dict(sizes={"DoorKeyChange": 6, "LavaProof": 6, "LavaHurts": 6},
-                  budgets={"DoorKeyChange": (500_000, 300_000), "LavaProof": (300_000, 300_000),
+                  budgets={"DoorKeyChange": (900_000, 300_000), "LavaProof": (300_000, 300_000),
                            "LavaHurts": (30_000, 500_000)},
-                  n_envs=3, eval_every=20_000, eval_episodes=5, max_episode_steps=None,
-                  agent_kwargs={"n_steps": 512}, seeds=(0, 1, 2, 3, 4), dreamer_kwargs={"preset": "small"}),
+                  n_envs=4, eval_every=20_000, eval_episodes=5, max_episode_steps=None,
+                  agent_kwargs={"n_steps": 512}, seeds=tuple(range(10)), dreamer_kwargs={"preset": "small"}),
     # The thesis injects after 50k episodes on 8x8 grids with 3 runs; the runner injects by env steps.
     "paper": dict(sizes={"DoorKeyChange": 8, "LavaProof": 8, "LavaHurts": 8},
                   budgets=dict.fromkeys(("DoorKeyChange", "LavaProof", "LavaHurts"), (2_500_000, 2_500_000)),
