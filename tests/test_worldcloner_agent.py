@@ -153,8 +153,9 @@ def test_worldcloners_eta_at_small_is_the_nearest_to_the_thesis_that_four_real_c
     config = spec.agent_config().worldcloner
     n_imagined = config.imagined_columns(spec.n_envs)
     assert (spec.n_envs, n_imagined) == (4, 3)
-    eta = spec.n_envs / (spec.n_envs + n_imagined)
-    assert min(range(1, 8), key=lambda k: abs(4 / (4 + k) - 0.6)) == n_imagined and round(eta, 3) == 0.571
+    assert min(range(1, 8), key=lambda k: abs(4 / (4 + k) - 0.6)) == n_imagined
+    assert config.effective_mix_ratio(spec.n_envs) == 4 / 7 and config.effective_mix_ratio(3) == 0.6
+    assert WorldClonerConfig(mix_ratio=1.0).effective_mix_ratio(4) == 1.0
 
 
 @pytest.mark.parametrize("experiment", ["novgrid", "worldcloner"])
