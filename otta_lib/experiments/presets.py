@@ -157,9 +157,12 @@ def exploration_sweep(scale: str) -> list[RunSpec]:
 # differ only in replay and in the actor/critic split. ``small`` is sized from that pilot (data/pilots/dreamer-small):
 # DreamerV3 small reached 95% of PPO's return on DoorKey-6x6 at 106k, 119k and 150k env steps (3 of 3 seeds; 6x6 is
 # the smallest TwoKeyDoorKey) at ~28-30 CPU-min per 100k steps, so DoorKeyChange gets 200k before the injection (a
-# third more than the slowest seed needed, so that the source has converged when the novelty comes) and 100k after
-# it: ~85 CPU-min a run, ~21 core-hours for 3 agents x 5 seeds, over the issue's ~12 -- the price of a source the
-# baseline learns. On cartpole balance the same Dreamer
+# third more than the slowest seed needed, so that the source has converged when the novelty comes) and 200k after
+# it, the thesis's own NovGrid adaptation budget: with 100k after it the sweep's first run (DreamerV3 seed 0, which
+# learnt the source by 120.7k) was still adapting at the end (last-100 return 0.32, evaluation 0.57 at +100k;
+# data/pilots/dops-adaptation-budget), so "adapts faster" would have compared runs of which none re-converged.
+# ~115 CPU-min a run, ~29 core-hours for 3 agents x 5 seeds, over the issue's ~12 -- the price of a source the
+# baseline learns and an adaptation it can finish. On cartpole balance the same Dreamer
 # had not reached PPO's bar in 120k steps (2 of 2 seeds, returns ~550 and rising), so the pole-length pair is not
 # in ``small`` until a candidate learns its source: a novelty on a source the baseline never learnt would measure
 # nothing. ``smoke`` runs both kinds (CI plumbing); ``paper`` is the thesis's tasks and adaptation budgets (100k RWRL,
@@ -171,7 +174,7 @@ _DOPS = {
                          "CartpoleBalancePoleLengthIncrease": (None, None, 2000, 2000),
                          "CartpoleBalancePoleLengthDecrease": (None, None, 2000, 2000)},
                   n_envs=2, eval_every=0, eval_episodes=1, max_episode_steps=None, seeds=(0,)),
-    "small": dict(tasks={"DoorKeyChange": ("TwoKeyDoorKey", 6, 200_000, 100_000)},
+    "small": dict(tasks={"DoorKeyChange": ("TwoKeyDoorKey", 6, 200_000, 200_000)},
                   n_envs=3, eval_every=25_000, eval_episodes=5, max_episode_steps=None, seeds=(0, 1, 2, 3, 4)),
     "paper": dict(tasks={"WalkerThighDecrease": (None, None, 2_000_000, 100_000),
                          "WalkerThighIncrease": (None, None, 2_000_000, 100_000),
