@@ -39,6 +39,7 @@ import numpy as np
 import pandas as pd
 
 from otta_lib import metrics, stats
+from otta_lib.dops_analysis import _check_frame, _check_positive_int  # one wording of these errors for both chapters
 
 __all__ = [
     "VARIANTS", "LABELS", "BOTTLENECKED", "MODELS", "MODEL_PAIRS", "THESIS_MEAN_ACCURACY", "THESIS_ACCURACY_BAR",
@@ -78,20 +79,6 @@ _FILES = {"dataset": ("dataset.npz", "dataset.json"),
           "pretrain": ("model.pt", "curve.csv", "embeddings.npz", "manifest.json"),
           "source": ("episodes.parquet", "model.pt", "embeddings.npz", "manifest.json")}
 _FILES["adapt"] = _FILES["return"] = _FILES["source"]
-
-
-def _check_frame(name: str, frame, *columns) -> None:
-    if not isinstance(frame, pd.DataFrame):
-        raise ValueError(f"{name} must be a pandas.DataFrame, got {type(frame).__name__}")
-    missing = [c for c in columns if c not in frame.columns]
-    if missing:
-        raise ValueError(f"{name} has no column(s) {missing}; it has {list(frame.columns)}")
-
-
-def _check_positive_int(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name} must be a positive int, got {value!r}")
-    return int(value)
 
 
 def scene_of(novelty: str) -> str:
