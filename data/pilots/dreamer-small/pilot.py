@@ -90,6 +90,8 @@ QUEUES["doorkey-then-cartpole"] = ([("lr10-r32", "doorkey", 3), ("lr10-r32", "do
 # fifth V3 seed.
 QUEUES["v2-then-doorkey"] = ([("v2-r32", "lava", 0), ("v2-r32", "doorkey", 0), ("v2-r32", "lava", 1),
                               ("lr10-r32", "doorkey", 4), ("v2-r32", "doorkey", 1)] + QUEUES["main"])
+# Session of 2026-12-25 (third): the ratio-64 cartpole question alone (chapter 5's dm_control novelty waits on it).
+QUEUES["cartpole-r64"] = [("lr10-r64", "cartpole", s) for s in (0, 1, 2)]
 
 
 class Converged(Exception):
