@@ -458,6 +458,21 @@ def run_notebook(source: Path, output: Path, figures: Path, recorded: dict, over
     return output
 
 
+def code_outputs(notebook) -> list[dict]:
+    """Every output of ``notebook``'s code cells, in cell order; ``notebook`` is a path or a read nbformat node."""
+    import nbformat
+
+    if isinstance(notebook, (str, os.PathLike)):
+        notebook = nbformat.read(notebook, as_version=4)
+    return [o for c in notebook.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+
+
+def shown_markdown(notebook) -> str:
+    """The Markdown an executed notebook displayed (``book_format.say``'s ``text/markdown`` outputs), joined by
+    newlines, as written (Markdown escapes kept)."""
+    return "\n".join(o["data"]["text/markdown"] for o in code_outputs(notebook) if "text/markdown" in o.get("data", {}))
+
+
 def _read_failed(executed: Path):
     """The failed execution papermill wrote (the notebook with the error in its cell), or ``None``."""
     import nbformat

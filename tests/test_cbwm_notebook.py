@@ -22,6 +22,7 @@ import pytest
 import torch
 from PIL import Image
 
+from drafts import errors, execute_draft, prose
 from otta_lib import cbwm_analysis as A
 from otta_lib import reports, verdicts
 from otta_lib.book_format import why
@@ -44,26 +45,6 @@ PAIR = SMOKE.pairs[0]           # SpatialSceneBlocked
 DELETED = ("seed0/bwm/pretrain", f"seed0/cbwm/{PAIR}/adapt", f"seed0/dreamerv3/{PAIR}/return", "seed0/dataset.npz")
 
 
-def execute(data_dir, out):
-    """The draft executed at smoke scale on the protocol folder ``data_dir`` into ``out`` (notebook and figures/)."""
-    recorded = {"scale": "smoke", "reps": 200, "progress": False, "data_dir": str(data_dir),
-                "figures_dir": str(out / "figures")}
-    return reports.run_notebook(DRAFT, out / DRAFT.name, out / "figures", recorded, {}, "cbwm draft, smoke scale")
-
-
-def outputs(notebook_path):
-    """Every output of the executed notebook's code cells, in order."""
-    notebook = nbformat.read(notebook_path, as_version=4)
-    return [o for c in notebook.cells if c.cell_type == "code" for o in c.get("outputs", [])]
-
-
-def prose(notebook_path) -> str:
-    """The Markdown the notebook said (otta_lib.book_format.say), joined, with its Markdown escapes undone."""
-    text = "\n".join(o["data"]["text/markdown"] for o in outputs(notebook_path)
-                     if "text/markdown" in o.get("data", {}))
-    return text.replace("\\", "")
-
-
 @pytest.fixture(scope="module")
 def smoke(tmp_path_factory):
     """The smoke protocol (4 variants, 17 phases, about a minute on one core) and the draft executed on it."""
@@ -71,13 +52,13 @@ def smoke(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("cbwm")
     cbwm.Protocol(SMOKE, tmp / "runs", log=None).run()   # one torch thread
     torch.set_num_threads(before)
-    return tmp, execute(tmp / "runs", tmp / "full")
+    return tmp, execute_draft(DRAFT, tmp / "runs", tmp / "full")
 
 
 # --------------------------------------------------------------------------------------------------- the notebook
 def test_the_stored_draft_is_unexecuted_and_has_the_parameters_cell():
     notebook = nbformat.read(DRAFT, as_version=4)
-    assert not [o for c in notebook.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+    assert not reports.code_outputs(notebook)
     params = [c for c in notebook.cells if "parameters" in c.metadata.get("tags", [])]
     assert len(params) == 1
     for name in ("scale", "reps", "data_dir", "figures_dir"):
@@ -86,7 +67,7 @@ def test_the_stored_draft_is_unexecuted_and_has_the_parameters_cell():
 
 def test_the_draft_runs_on_a_fresh_smoke_protocol_and_writes_its_figures_and_tables(smoke):
     tmp, notebook = smoke
-    assert not [o for o in outputs(notebook) if o.get("output_type") == "error"]
+    assert not errors(notebook)
     assert "All 17 phases of the protocol are in" in prose(notebook)
     for name in FIGURES:
         for ext in ("pdf", "png"):
@@ -139,8 +120,8 @@ def test_a_partial_protocol_executes_and_says_which_phases_are_missing(smoke, tm
     for rel in DELETED:
         path = partial / rel
         shutil.rmtree(path) if path.is_dir() else path.unlink()
-    notebook = execute(partial, tmp_path / "out")
-    assert not [o for o in outputs(notebook) if o.get("output_type") == "error"]
+    notebook = execute_draft(DRAFT, partial, tmp_path / "out")
+    assert not errors(notebook)
     said = prose(notebook)
     assert "13 of 17 phases of the protocol are in" in said
     for words in ("seed 0 BWM pre-training (M0)", f"seed 0 CBWM adaptation on {PAIR} (M2)",
@@ -171,8 +152,8 @@ def test_a_protocol_whose_agents_learnt_fills_the_tables_and_the_scatter(smoke, 
         train = ~table["eval"].astype(bool)
         table.loc[train, "ret"] = np.linspace(0.2 + 0.05 * (i % 4), 0.9, int(train.sum()))
         table.to_parquet(path, index=False)
-    notebook = execute(learnt, tmp_path / "out")
-    assert not [o for o in outputs(notebook) if o.get("output_type") == "error"]
+    notebook = execute_draft(DRAFT, learnt, tmp_path / "out")
+    assert not errors(notebook)
     figures = tmp_path / "out" / "figures"
     per_run = pd.read_csv(figures / "cbwm_smoke_per_run.csv")
     assert per_run["plateau"].gt(0).all() and per_run["adaptive_efficiency"].notna().all()

@@ -12,11 +12,11 @@ from __future__ import annotations
 import json
 import shutil
 
-import nbformat
 import pandas as pd
 import pytest
 from PIL import Image
 
+from drafts import errors, execute_draft, prose
 from otta_lib import reports, verdicts
 from otta_lib.book_format import why
 from otta_lib.experiments.executors import run_sweep
@@ -34,36 +34,18 @@ TABLES = ["dops_smoke_claims_ledger", "dops_smoke_claims_ledger_parts", "dops_sm
 LEDGER_ROWS = 8
 
 
-def execute(data_dir, out):
-    """The draft executed at smoke scale on ``data_dir``'s runs into ``out`` (notebook and figures/)."""
-    recorded = {"scale": "smoke", "reps": 200, "progress": False, "data_dir": str(data_dir),
-                "figures_dir": str(out / "figures")}
-    return reports.run_notebook(DRAFT, out / DRAFT.name, out / "figures", recorded, {}, "dops draft, smoke scale")
-
-
-def outputs(notebook_path):
-    """Every output of the executed notebook's code cells, in order."""
-    notebook = nbformat.read(notebook_path, as_version=4)
-    return [o for c in notebook.cells if c.cell_type == "code" for o in c.get("outputs", [])]
-
-
-def prose(notebook_path) -> str:
-    """The Markdown the notebook said (otta_lib.book_format.say), joined."""
-    return "\n".join(o["data"]["text/markdown"] for o in outputs(notebook_path) if "text/markdown" in o.get("data", {}))
-
-
 @pytest.fixture(scope="module")
 def smoke(tmp_path_factory):
     """The dops smoke sweep (3 agents x 3 tasks, one seed) and the draft executed on it."""
     tmp = tmp_path_factory.mktemp("dops")
     report = run_sweep(sweep("dops", "smoke"), tmp / "runs", progress=False)
     assert not report.failed, report
-    return tmp, execute(tmp / "runs", tmp / "full")
+    return tmp, execute_draft(DRAFT, tmp / "runs", tmp / "full")
 
 
 def test_the_draft_runs_on_smoke_data_and_writes_its_figures_and_tables(smoke):
     tmp, notebook = smoke
-    assert not [o for o in outputs(notebook) if o.get("output_type") == "error"]
+    assert not errors(notebook)
     assert "All 9 runs of the sweep are in" in prose(notebook)
     for name in FIGURES:
         for ext in ("pdf", "png"):
@@ -113,8 +95,8 @@ def test_a_partial_sweep_executes_and_says_which_agent_is_missing(smoke, tmp_pat
     for path in (tmp / "runs").iterdir():
         if path.is_file() and "-dops-" not in path.name and path.suffix in (".parquet", ".json"):
             shutil.copy2(path, partial / path.name)
-    notebook = execute(partial, tmp_path / "out")
-    assert not [o for o in outputs(notebook) if o.get("output_type") == "error"]
+    notebook = execute_draft(DRAFT, partial, tmp_path / "out")
+    assert not errors(notebook)
     assert "6 of 9 runs of the sweep are in" in prose(notebook) and "missing: every run of DOPS" in prose(notebook)
     ledger = pd.read_csv(tmp_path / "out" / "figures" / "dops_smoke_claims_ledger.csv", keep_default_na=False)
     assert (ledger["verdict"] == verdicts.NOT_TESTABLE).all()

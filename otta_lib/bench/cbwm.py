@@ -26,15 +26,14 @@ sequence length), per CPU-second and per wall-second.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import platform
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
 
+from otta_lib.bench import write_result
 from otta_lib.bench.dreamer import _NullRecorder
 
 TARGET = 1.15
@@ -156,8 +155,5 @@ def main(out: str = "data/bench/cbwm.json", scale: str = "small", updates: int =
         "machine": {"python": platform.python_version(), "torch": torch.__version__,
                     "processor": platform.processor() or platform.machine()},
         "cpus": os.cpu_count(), "load_average_at_end": load, "rows": rows}
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(out).with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    tmp.replace(out)
+    write_result(out, result)
     return 0

@@ -33,16 +33,15 @@ side with ours, in the same session, in ``make bench-peers`` (:mod:`otta_lib.ben
 from __future__ import annotations
 
 import collections
-import json
 import os
 import platform
 import resource
 import time
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch
+from otta_lib.bench import write_result
 
 
 class RandomDummy(gym.Env):
@@ -251,10 +250,7 @@ def main(out: str = "data/bench/dreamer.json", size: str = "small", updates: int
                           "processor": platform.processor() or platform.machine()},
               "timer": "wall clock", "load_average_at_end": load, "cpus": os.cpu_count(), "updates_timed": updates, "rows": rows,
               "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(out).with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    tmp.replace(out)
+    write_result(out, result)
     print(f"written to {out}; against sheeprl, measured side by side: make bench-peers")
     return 0
 
@@ -314,8 +310,5 @@ def selectors(out: str = "data/bench/dreamer_selectors.json", updates: int = 6, 
               "machine": {"python": platform.python_version(), "torch": torch.__version__,
                           "processor": platform.processor() or platform.machine()},
               "load_average_at_end": load, "updates": updates, "repeats": repeats, "rows": rows}
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(out).with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    tmp.replace(out)
+    write_result(out, result)
     return 0

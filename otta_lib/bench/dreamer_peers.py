@@ -574,6 +574,8 @@ NOTES = [
 
 def run_driver(out: str, warmup: int = 3, timed: int = 10, repeats: int = 2, envs=ENVS,
                venv: str = DEFAULT_VENV, log=print) -> int:
+    from otta_lib.bench import write_result  # here: the peer half of this file runs where otta_lib is not installed
+
     _check_counts(warmup, timed)
     venv_path = Path(venv) if Path(venv).is_absolute() else REPO / venv
     load_start = os.getloadavg()
@@ -599,11 +601,7 @@ def run_driver(out: str, warmup: int = 3, timed: int = 10, repeats: int = 2, env
                 "repeats": repeats, "envs": list(envs), "fill_steps": FILL_STEPS, "capacity": CAPACITY,
                 "seed": SEED, "order": [f"{e}:{s}" for e, s in schedule(envs, repeats)]}
     result = assemble(measurements, machine=machine, peer_install=peer_install, settings=settings, notes=NOTES)
-    path = Path(out)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(dumps(result, indent=1) + "\n")
-    os.replace(tmp, path)
+    write_result(out, result, indent=1, default=_json_default)
     for env, entry in result["results"].items():
         if entry["ratio_ours_over_peer"] is not None:
             log(f"{env}: ours {entry['ours']['steps_per_s']:.3f} vs sheeprl {entry['peer']['steps_per_s']:.3f} "

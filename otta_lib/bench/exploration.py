@@ -10,16 +10,15 @@ Targets (issue 4): NoisyNets and RE3 ≥ 0.85× PPO; the methods that train a mo
 
 from __future__ import annotations
 
-import json
 import resource
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
 
 from otta_lib.agents import get_family
 from otta_lib.agents.exploration import agent_names, get_method
+from otta_lib.bench import write_result
 from otta_lib.experiments.spec import RunSpec
 
 LIGHT_TARGET = 0.85      # NoisyNets, RE3: no model to train
@@ -72,8 +71,7 @@ def main(steps: int = 8192, repeats: int = 3, out: str = "data/bench/exploration
     bar.close()
     # one process trains every agent in turn, so this is the largest footprint of any of them (Linux: KiB)
     result["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    Path(out).write_text(json.dumps(result, indent=2))
+    write_result(out, result)
     for task, block in result["tasks"].items():
         print(f"{task} ({block['env']}):")
         for agent, row in block["agents"].items():

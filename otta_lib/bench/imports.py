@@ -22,7 +22,8 @@ import statistics
 import subprocess
 import sys
 import time
-from pathlib import Path
+
+from otta_lib.bench import write_result
 
 TARGET_RATIO = 2.0
 BASELINE = "import minigrid, gymnasium"
@@ -92,10 +93,7 @@ def main(repeats: int = 5, out: str = "data/bench/imports.json") -> int:
         "rss_ratio": ratios["max_rss_mib"],
         "meets_target": ratios["import_s"] <= TARGET_RATIO and ratios["max_rss_mib"] <= TARGET_RATIO,
     }
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(out).with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    tmp.replace(out)
+    write_result(out, result)
     for row in (base, ours):
         print(f"{row['statement']:28s} import {row['median_import_s']:.3f} s, process {row['median_process_s']:.3f} s, "
               f"peak RSS {row['median_max_rss_mib']:.0f} MiB")

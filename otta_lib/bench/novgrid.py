@@ -8,14 +8,13 @@ each repeat's ratio is what is reported (target: >= 0.95 of the bare env).
 
 from __future__ import annotations
 
-import json
 import platform
 import time
 import tracemalloc
-from pathlib import Path
 
 import numpy as np
 
+from otta_lib.bench import write_result
 from otta_lib.novgrid import make_base_env, make_novgrid_env, novgrid_specs
 
 TARGET_RATIO = 0.95
@@ -85,10 +84,7 @@ def main(steps: int = 3000, repeats: int = 7, out: str = "data/bench/novgrid.jso
         "peak_python_memory_mib_one_env": _peak_memory_mib(specs[0], 500),
         "rows": rows,
     }
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(out).with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    tmp.replace(out)
+    write_result(out, result)
     below = [r for r in rows if min(r["pre_ratio"], r["post_ratio"]) < TARGET_RATIO]
     print(f"{'id':48s} {'bare/s':>9s} {'pre':>6s} {'post':>6s}")
     for r in rows:

@@ -15,11 +15,11 @@ import json
 import platform
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 from minigrid.minigrid_env import MiniGridEnv
 
+from otta_lib.bench import write_result
 from otta_lib.bench.novgrid import cpu_seconds
 from otta_lib.novgrid import make_novgrid_env, observation
 
@@ -91,10 +91,7 @@ def main(steps: int = 20_000, repeats: int = 3, out: str = "data/bench/observati
               "statistic": "median over repeats (process CPU time)",
               "machine": {"python": platform.python_version(), "processor": platform.processor() or platform.machine()},
               "rows": rows}
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(out).with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    tmp.replace(out)
+    write_result(out, result)
     print(json.dumps(result, indent=1))
     return 0
 

@@ -8,15 +8,14 @@ in process CPU time; the median of per-repeat ratios is reported (target: >= 0.9
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import torch
 
 from otta_lib.agents.ppo import flat_image_wrappers, make_ppo
+from otta_lib.bench import write_result
 from otta_lib.experiments.presets import sweep
 from otta_lib.experiments.runner import train
 from otta_lib.novgrid import make_base_env
@@ -59,8 +58,7 @@ def main(steps: int = 16384, repeats: int = 3, out: str = "data/bench/runner.jso
               "agent_kwargs": spec.agent_config().ppo.as_dict(), "bare_steps_per_s": [float(v) for v in bare],
               "ours_steps_per_s": [float(v) for v in ours], "median_ratio": float(np.median(ratios)),
               "target_ratio": TARGET_RATIO}
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    Path(out).write_text(json.dumps(result, indent=2))
+    write_result(out, result)
     print(f"runner: {np.median(ours):.0f} steps/s vs bare SB3 {np.median(bare):.0f} steps/s; "
           f"median ratio {np.median(ratios):.3f} (target >= {TARGET_RATIO}); written to {out}")
     return 0

@@ -11,17 +11,16 @@ Rates are the median of ``repeats`` timed passes. Targets: >= 20,000 updates/s a
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import time
 from collections import Counter
 from contextlib import contextmanager
-from pathlib import Path
 
 import numpy as np
 
 from otta_lib.agents.worldcloner.rules import RuleModel, UpdateCase
+from otta_lib.bench import write_result
 
 UPDATE_TARGET = 20_000
 PREDICT_TARGET = 100_000
@@ -137,10 +136,7 @@ def main(out: str = "data/bench/worldcloner.json", steps: int = 20_000, repeats:
                        "per_case_per_s": {c.name: cases[c] / case_time[c] for c in UpdateCase if cases[c]}},
         "converged_model": rates, "statistic": f"median of {repeats} passes",
     }
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(out).with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    tmp.replace(out)
+    write_result(out, result)
 
     def verdict(rate, target):
         return "ok" if rate >= target else "BELOW TARGET"
