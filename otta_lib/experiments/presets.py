@@ -3,7 +3,7 @@
 ``paper`` is the thesis's configuration (appendix: PPO Configuration; Environment Details: DoorKeyChange 8×8,
 5M steps before and 3M after the novelty; 10 seeds × 5 parallel envs on MiniGrid). ``small`` keeps the task and
 the agent but shrinks the grid to 6×6 (the smallest two-key DoorKey where neither key can wall off the other)
-and the budget to 500k steps before and 300k after the novelty.
+and the budget to 900k steps before and 300k after the novelty, 10 seeds.
 """
 
 from __future__ import annotations
@@ -16,8 +16,12 @@ _NOVGRID = {
     "smoke": dict(size=6, pre_steps=1024, post_steps=1024, n_envs=2, eval_every=1024, eval_episodes=1,
                   max_episode_steps=50, agent_kwargs={"n_steps": 256, "batch_size": 128, "n_epochs": 2},
                   seeds=(0, 1)),
-    "small": dict(size=6, pre_steps=500_000, post_steps=300_000, n_envs=4, eval_every=40_000, eval_episodes=5,
-                  agent_kwargs={"n_steps": 512}, seeds=(0, 1, 2, 3, 4)),
+    # 900k before the injection: chapter 3's PPO (4 sub-envs, 512-step rollouts) on the DoorKey-6x6 source reached
+    # the bar (last-100 mean >= 0.9079, 95% of its best converged return) at 256k-787k env steps in 9 of 10 seeds
+    # and never in 1.2M in one (data/pilots/ppo-doorkey-budget, issue 34); at 500k 7 of 10 had. 900k is a sixth
+    # above the slowest converging seed, so "re-converges after the novelty" is asked of runs that converged before.
+    "small": dict(size=6, pre_steps=900_000, post_steps=300_000, n_envs=4, eval_every=40_000, eval_episodes=5,
+                  agent_kwargs={"n_steps": 512}, seeds=tuple(range(10))),
     "paper": dict(size=8, pre_steps=5_000_000, post_steps=3_000_000, n_envs=5, eval_every=100_000,
                   eval_episodes=10, agent_kwargs={}, seeds=tuple(range(10))),
 }
