@@ -477,10 +477,10 @@ def phase_runs(tables: Mapping, pairs: Sequence[str], *, last_n: int, window: in
     * ``adaptive_efficiency`` -- env steps from the phase's start until its trailing ``window``-episode mean first
       reaches :data:`LEVEL` of the phase's own plateau. For M2 and M1′ this is
       :func:`otta_lib.metrics.adaptive_efficiency` of the model before it followed by this phase (so NaN where the
-      old solution already meets the level: read from the evaluation the adapt phase plays before its first
-      update; the return phase plays none, so the rule cannot apply to M1′); for M1, which starts from M0 (a world
-      model without a policy for the task), the same level read by :func:`otta_lib.metrics.convergence_efficiency`
-      from the phase's start;
+      old solution already meets the level: read from the evaluation the adapt and return phases play before
+      their first update; a return phase recorded before it played one gives M1′ the training reading); for M1,
+      which starts from M0 (a world model without a policy for the task), the same level read by
+      :func:`otta_lib.metrics.convergence_efficiency` from the phase's start;
     * ``converged_target`` -- the model converged on its task: ``plateau`` at least :data:`CONVERGE_THRESHOLD` of the
       best plateau any row of the same task reached (False where that best is not above 0: nothing learnt; None
       with too few episodes); ``converged_source`` -- the model it started from had converged on its own task

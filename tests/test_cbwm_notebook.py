@@ -283,6 +283,25 @@ def test_phase_runs_fills_converged_reward_and_adaptive_efficiency_per_model(pro
         A.phase_runs(protocol_tables, [PAIR], last_n=0, window=2)
 
 
+def test_m1_primes_old_solution_is_read_from_the_evaluation_the_return_phase_plays_first(protocol_tables):
+    """M2 on T1 before any update there (the return phase's evaluation at env step 0) is M1′'s old-solution
+    reading; a return phase without that evaluation leaves it undefined rather than read after updates."""
+    before = A.phase_runs(protocol_tables, [PAIR], last_n=4, window=2)
+    assert before.loc[before["model"] == "M1′", "no_adaptation_performance"].isna().all()
+    for seed in range(3):
+        table = protocol_tables[(seed, "cbwm", "return", PAIR)]
+        first = pd.DataFrame(dict(episode=[0], env_step=[0], phase="pre", ret=[0.25 * seed], length=10,
+                                  policy_updates=[0], eval=True, eval_mode="stochastic"))
+        later = first.assign(env_step=50, ret=1.0, policy_updates=5)   # after updates: never the old solution
+        with_eval = pd.concat([first, table, later], ignore_index=True)
+        with_eval.attrs = table.attrs
+        protocol_tables[(seed, "cbwm", "return", PAIR)] = with_eval
+    after = (A.phase_runs(protocol_tables, [PAIR], last_n=4, window=2).set_index(["model", "variant", "seed"])
+             .sort_index())
+    assert list(after.loc[("M1′", "cbwm"), "no_adaptation_performance"]) == [0.0, 0.25, 0.5]
+    assert after.loc[("M1′", "bwm"), "no_adaptation_performance"].isna().all()
+
+
 def test_the_tables_cells_are_iqms_with_their_counts(protocol_tables):
     per_run = A.phase_runs(protocol_tables, [PAIR], last_n=4, window=2)
     cells = A.iqm_cells(per_run, "adaptive_efficiency", ["model", "variant"], reps=200).set_index(["model", "variant"])

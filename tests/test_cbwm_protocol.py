@@ -168,9 +168,11 @@ def test_each_variant_runs_the_whole_smoke_protocol_and_writes_every_phase(smoke
         table = pd.read_parquet(folder / "episodes.parquet")
         assert len(table) and set(table["phase"]) == {"post" if phase == "adapt" else "pre"}
         assert table["agent"].unique().tolist() == [variant] and "world_model_updates" in table
-        if phase == "adapt":    # M1 is evaluated on T2 before its first update there
+        if phase in ("adapt", "return"):    # M1 on T2, M2 on T1: each evaluated before its first update there
             first_eval = table[table["eval"]].iloc[0]
-            assert first_eval["policy_updates"] == 0
+            assert first_eval["policy_updates"] == 0 and first_eval["world_model_updates"] == 0
+            if phase == "return":
+                assert first_eval["env_step"] == 0
         snapshots[{"source": "M1", "adapt": "M2", "return": "M1'"}[phase]] = np.load(folder / "embeddings.npz")
     k = 0 if variant == "dreamerv3" else len(CONCEPT_NAMES)
     for snapshot in snapshots.values():

@@ -38,7 +38,7 @@ phase         model                    task    starts from
 T1 is a pair's source task (the novelty's base scene), T2 its target (the novelty injected from the first
 episode). Each phase stores its episode table (``episodes.parquet``, every run's columns; ``phase`` is ``pre`` on
 T1 and ``post`` on T2; the adapt phase evaluates M1 on T2 before its first update, as every run does at an
-injection), its final model (``model.pt``) and the per-concept snapshot of that model on a fixed probe set of the
+injection, and the return phase M2 on T1 before its first update, at env step 0), its final model (``model.pt``) and the per-concept snapshot of that model on a fixed probe set of the
 validation split (``embeddings.npz``, :func:`~otta_lib.agents.cbwm.probe.concept_snapshot`: each concept's mean
 embedding, overall and split by its label), from which Fig. 7.4's cosine distance between models before and after
 adaptation is :func:`~otta_lib.agents.cbwm.probe.cosine_distance`. M0's snapshot is in ``pretrain/``.
@@ -992,6 +992,10 @@ def run_online_phase(spec, phase: str, parent_model, directory, probe: dict, run
     recorder = EpisodeRecorder(spec, agent, eval_env, progress=False)
     try:
         load_model(agent, parent_model, ("wm",) if phase == "source" else _NETS)
+        if phase == "return":
+            # M2 on T1 before any update there: what it kept of T1, the M1′ row's old-solution reading. (The adapt
+            # phase's env is T2 from its first episode, so the recorder evaluates M1 there as at any injection.)
+            recorder.evaluate(PHASE_TASK[phase])
         agent.learn(spec.pre_steps, recorder)
         table = with_diagnostics(recorder.table(), agent.diagnostics)
         table["run_id"] = run_id
