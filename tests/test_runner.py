@@ -278,3 +278,44 @@ def test_ray_executor_writes_the_same_shards_as_serial(serial_sweep, tmp_path, m
         ray.shutdown()
     assert not report.failed
     _assert_same_shards(specs, serial_dir, tmp_path)
+
+
+# ------------------------------------------------------------------------------------------ stopping a pilot early
+def test_a_watch_stops_a_run_once_it_has_held_the_bar_and_the_table_is_the_full_runs_prefix(smoke_table):
+    """A pilot's ``stop_when``: a bar every window of 3 episodes reaches (0) is reached once 3 episodes have ended,
+    and the run stops ``hold`` env steps later; the table then is the full run's up to that step, row for row."""
+    from otta_lib.experiments.recording import BarWatch
+
+    watch = BarWatch(bar=0.0, window=3, hold=200)
+    stopped = train(SMOKE, progress=False, stop_when=watch)
+    training = smoke_table[~smoke_table["eval"]].sort_values("env_step", kind="stable")
+    assert watch.reached_step == int(training["env_step"].iloc[2]) and stopped.attrs["stopped_early"] is True
+    last = int(stopped["env_step"].max())
+    assert watch.reached_step + 200 - SMOKE.n_envs < last <= watch.reached_step + 200 + SMOKE.n_envs
+    assert last < SMOKE.total_steps
+    pd.testing.assert_frame_equal(stopped.drop(columns="wall_s").reset_index(drop=True),
+                                  smoke_table[smoke_table["env_step"] <= last].drop(columns="wall_s")
+                                  .reset_index(drop=True).iloc[:len(stopped)])
+    never = train(SMOKE, progress=False, stop_when=BarWatch(bar=10.0, window=3, hold=0))
+    assert never.attrs["stopped_early"] is False and int(never["env_step"].max()) == int(smoke_table["env_step"].max())
+    assert "stopped_early" not in smoke_table.attrs          # a sweep's run (no watch) says nothing of stopping
+
+
+def test_a_watch_reads_each_training_return_once_and_takes_hold_as_a_function_of_the_reached_step():
+    from otta_lib.experiments.recording import BarWatch
+
+    class Recorder:
+        rows, env_step = [], 0
+
+    rec, watch = Recorder(), BarWatch(bar=0.75, window=2, hold=lambda reached: reached // 2)
+    for step, ret, evaluation in [(10, 0.0, False), (20, 1.0, False), (20, 1.0, True), (30, 1.0, False),
+                                  (40, 0.0, False), (44, 1.0, False), (45, 1.0, False)]:
+        rec.rows = rec.rows + [{"ret": ret, "eval": evaluation}]
+        rec.env_step = step
+        stop = watch(rec)
+        assert stop is (step >= 45), step          # reached at 30 (1.0, 1.0; the evaluation not counted), held 15
+    assert watch.reached_step == 30
+    for bad, message in [(dict(window=0), "window must be an int >= 1"), (dict(hold=-1), "hold must be an int >= 0"),
+                         (dict(hold=1.5), "hold must be an int >= 0")]:
+        with pytest.raises(ValueError, match=message):
+            BarWatch(**{"bar": 0.5, "window": 2, "hold": 0, **bad})

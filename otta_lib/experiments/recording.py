@@ -11,6 +11,7 @@ post-novelty data, which is what resilience and one-shot performance need. An ev
 from __future__ import annotations
 
 import time
+from collections import deque
 
 import numpy as np
 import pandas as pd
@@ -22,15 +23,53 @@ from otta_lib.experiments import storage
 _ROW = ["episode", "env_step", "phase", "ret", "length", "policy_updates", "wall_s", "eval", "eval_mode"]
 
 
+class StopTraining(Exception):
+    """Raised by :meth:`EpisodeRecorder.step` when its ``stop_when`` says the run has shown what it ran for; the
+    caller of ``agent.learn`` catches it and keeps the table recorded so far (:func:`runner.train` does)."""
+
+
+class BarWatch:
+    """A ``stop_when`` for pilots: ``reached_step`` is the first env step at which the mean return of the last
+    ``window`` training episodes is at least ``bar``; the run then goes on for ``hold`` more env steps (an int, or
+    a function of ``reached_step``) to show whether it holds, and stops there."""
+
+    def __init__(self, bar: float, window: int, hold):
+        if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 1:
+            raise ValueError(f"BarWatch window must be an int >= 1 (training episodes), got {window!r}")
+        if not callable(hold) and (isinstance(hold, bool) or not isinstance(hold, (int, np.integer)) or hold < 0):
+            raise ValueError(f"BarWatch hold must be an int >= 0 (env steps) or a function of the reached step, "
+                             f"got {hold!r}")
+        self.bar, self.window, self.hold = float(bar), int(window), hold
+        self.reached_step: int | None = None
+        self._last = deque(maxlen=self.window)  # the last ``window`` training returns, read once each
+        self._seen = 0
+
+    def __call__(self, recorder: "EpisodeRecorder") -> bool:
+        for row in recorder.rows[self._seen:]:
+            if not row["eval"]:
+                self._last.append(row["ret"])
+        self._seen = len(recorder.rows)
+        step = recorder.env_step
+        if self.reached_step is None and len(self._last) == self.window and np.mean(self._last) >= self.bar:
+            self.reached_step = step
+        if self.reached_step is None:
+            return False
+        hold = self.hold(self.reached_step) if callable(self.hold) else self.hold
+        return step >= self.reached_step + hold
+
+
 class EpisodeRecorder:
     """Rows of the episode table for ``spec``'s run of ``agent``, evaluated in ``eval_env``.
 
     ``policy_updates`` (and any other counter in ``agent.updates()``, such as Dreamer's ``world_model_updates``,
     which becomes its own column) is read when a row is written: the agent's own count of its gradient steps.
+    ``stop_when`` (optional, e.g. a :class:`BarWatch`) is asked after every step, with the recorder; when it returns
+    True the step raises :class:`StopTraining`.
     """
 
-    def __init__(self, spec, agent, eval_env, progress: bool = True):
+    def __init__(self, spec, agent, eval_env, progress: bool = True, stop_when=None):
         self.spec, self.agent, self.eval_env = spec, agent, eval_env
+        self.stop_when = stop_when
         self.rows: list[dict] = []
         self._elapsed_before = 0.0  # wall time of the part of the run before a resume
         self._start = time.perf_counter()
@@ -66,6 +105,13 @@ class EpisodeRecorder:
         if self._next_eval is not None and self._env_step >= self._next_eval:
             self._next_eval += self.spec.eval_every
             self.evaluate(phase)
+        if self.stop_when is not None and self.stop_when(self):
+            raise StopTraining
+
+    @property
+    def env_step(self) -> int:
+        """Real env steps recorded so far (all sub-envs)."""
+        return self._env_step
 
     def evaluate(self, phase: int) -> None:
         """``eval_episodes`` deterministic, then as many stochastic episodes of ``phase``."""

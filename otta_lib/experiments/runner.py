@@ -17,7 +17,7 @@ import torch
 from otta_lib import seeding
 from otta_lib.agents import base, get_family
 from otta_lib.experiments import storage
-from otta_lib.experiments.recording import EpisodeRecorder
+from otta_lib.experiments.recording import EpisodeRecorder, StopTraining
 from otta_lib.experiments.spec import RunSpec
 
 
@@ -27,26 +27,36 @@ def checkpoint_every(spec: RunSpec) -> int:
     return max(spec.total_steps // 10, 10_000)
 
 
-def train(spec: RunSpec, progress: bool = True, checkpoint: base.Checkpoint | None = None) -> pd.DataFrame:
+def train(spec: RunSpec, progress: bool = True, checkpoint: base.Checkpoint | None = None,
+          stop_when=None) -> pd.DataFrame:
     """Train ``spec``'s agent through its novelty and return the episode table (not stored).
 
     ``table.attrs`` holds what the agent adds to the manifest (WorldCloner: its detections and modes). With a
     ``checkpoint``, an agent that can resume (``agent.resumable``) saves itself there as it goes and, if the file
-    exists, resumes from it; other agents ignore it.
+    exists, resumes from it; other agents ignore it. ``stop_when`` (a pilot's, e.g.
+    :class:`~otta_lib.experiments.recording.BarWatch`; never a sweep's, whose runs have their spec's length) is
+    asked after every env step and ends training early when it returns True: the table is then the run so far,
+    with ``table.attrs["stopped_early"]`` True.
     """
     torch.set_num_threads(1)  # one core per run, so N workers fit N cores and results don't depend on threads
     family, config = get_family(spec.agent), spec.agent_config()
     agent = family.build(spec, config)
-    recorder = EpisodeRecorder(spec, agent, family.make_eval_env(spec, config), progress)
+    recorder = EpisodeRecorder(spec, agent, family.make_eval_env(spec, config), progress, stop_when=stop_when)
+    stopped_early = False
     try:
         if checkpoint is not None and getattr(agent, "resumable", False):
             agent.learn(spec.total_steps, recorder, checkpoint=checkpoint)
         else:
             agent.learn(spec.total_steps, recorder)
+    except StopTraining:
+        stopped_early = True
     finally:
         recorder.close()
         base.close(agent)
-    return base.finish(agent, recorder.table())
+    table = base.finish(agent, recorder.table())
+    if stop_when is not None:
+        table.attrs["stopped_early"] = stopped_early
+    return table
 
 
 def execute(spec: RunSpec, progress: bool = True, checkpoint_dir=None) -> tuple[pd.DataFrame | None, dict]:

@@ -41,10 +41,6 @@ TASKS = {"T1": ("SpatialSceneBlocked", "source"), "T2-blocked": ("SpatialSceneBl
 QUEUES = {"main": [(t, s) for s in (0, 1, 2) for t in TASKS]}
 
 
-class Held(Exception):
-    """Raised by the recorder to end a run once it has reached the bar and held it long enough."""
-
-
 def task_spec(task: str, seed: int):
     from otta_lib.experiments import cbwm
 
@@ -91,29 +87,18 @@ def commit() -> str:
 def train_one(task: str, seed: int, bar: float, made_at: str):
     from otta_lib.agents.dreamer.family import with_diagnostics
     from otta_lib.experiments import cbwm
-    from otta_lib.experiments.recording import EpisodeRecorder
+    from otta_lib.experiments.recording import BarWatch, EpisodeRecorder, StopTraining
 
     torch.set_num_threads(1)
     spec, which = task_spec(task, seed)
     agent, eval_env = cbwm.build_agent(spec, which)
-    recorder = EpisodeRecorder(spec, agent, eval_env, progress=False)
-    reached = {"step": None}
-    step_of_recorder = recorder.step
-
-    def step(env_step, rewards, dones, infos, phase):
-        step_of_recorder(env_step, rewards, dones, infos, phase)
-        rets = [row["ret"] for row in recorder.rows if not row["eval"]]
-        if reached["step"] is None and len(rets) >= WINDOW and np.mean(rets[-WINDOW:]) >= bar:
-            reached["step"] = int(env_step)
-        if reached["step"] is not None and env_step >= reached["step"] + max(5_000, reached["step"] // 4):
-            raise Held
-
-    recorder.step = step
+    watch = BarWatch(bar, WINDOW, hold=lambda reached: max(5_000, reached // 4))
+    recorder = EpisodeRecorder(spec, agent, eval_env, progress=False, stop_when=watch)
     start, cpu = time.perf_counter(), time.process_time()
     stopped = "budget"
     try:
         agent.learn(BUDGET, recorder)
-    except Held:
+    except StopTraining:
         stopped = "held"
     finally:
         recorder.close()
@@ -122,7 +107,7 @@ def train_one(task: str, seed: int, bar: float, made_at: str):
     eval_env.close()
     training = table[~table["eval"].astype(bool)]
     record = {"task": task, "seed": seed, "novelty": spec.novelty, "plays": "T2" if which else "T1",
-              "bar": bar, "window": WINDOW, "budget": BUDGET, "reached_step": reached["step"], "stopped": stopped,
+              "bar": bar, "window": WINDOW, "budget": BUDGET, "reached_step": watch.reached_step, "stopped": stopped,
               "env_steps": int(agent.env_steps), "world_model_updates": int(agent.wm_updates),
               "cpu_s": time.process_time() - cpu, "wall_s": time.perf_counter() - start,
               "final_mean": float(training["ret"].tail(WINDOW).mean()) if len(training) else float("nan"),

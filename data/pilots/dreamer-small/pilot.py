@@ -26,8 +26,6 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import torch
-
 HERE = Path(__file__).resolve().parent
 OUT = HERE / "runs"
 
@@ -94,10 +92,6 @@ QUEUES["v2-then-doorkey"] = ([("v2-r32", "lava", 0), ("v2-r32", "doorkey", 0), (
 QUEUES["cartpole-r64"] = [("lr10-r64", "cartpole", s) for s in (0, 1, 2)]
 
 
-class Converged(Exception):
-    """Raised by the recorder to end a run early once it has reached the bar and held it long enough."""
-
-
 def run_id(candidate: str, task: str, seed: int) -> str:
     return f"{candidate}-{task}-s{seed}"
 
@@ -119,49 +113,25 @@ def commit() -> str:
 
 
 def train_one(candidate: str, task: str, seed: int, made_at: str, progress: bool = False) -> dict:
-    import numpy as np
-
-    from otta_lib.agents import base, get_family
-    from otta_lib.experiments.recording import EpisodeRecorder
+    from otta_lib.experiments import runner
+    from otta_lib.experiments.recording import BarWatch
 
     spec = source_spec(candidate, task, seed)
     _, _, budget, window = TASKS[task]
     bar = BARS[task]
-    torch.set_num_threads(1)
-    family, config = get_family(spec.agent), spec.agent_config()
-    agent = family.build(spec, config)
-    recorder = EpisodeRecorder(spec, agent, family.make_eval_env(spec, config), progress)
-    reached = {"step": None}
-    step_of_recorder = recorder.step
-
-    def step(env_step, rewards, dones, infos, phase):
-        step_of_recorder(env_step, rewards, dones, infos, phase)
-        rets = [row["ret"] for row in recorder.rows if not row["eval"]]
-        if reached["step"] is None and len(rets) >= window and np.mean(rets[-window:]) >= bar:
-            reached["step"] = int(env_step)
-        if reached["step"] is not None and env_step >= reached["step"] + max(10_000, reached["step"] // 4):
-            raise Converged
-
-    recorder.step = step
+    watch = BarWatch(bar, window, hold=lambda reached: max(10_000, reached // 4))
     start, cpu = time.perf_counter(), time.process_time()
-    stopped = "budget"
-    try:
-        agent.learn(spec.total_steps, recorder)
-    except Converged:
-        stopped = "held"
-    finally:
-        recorder.close()
-        base.close(agent)
-    table = base.finish(agent, recorder.table())
+    table = runner.train(spec, progress, stop_when=watch)
+    stopped = "held" if table.attrs["stopped_early"] else "budget"
     training = table[~table["eval"].astype(bool)]
     record = {"run_id": run_id(candidate, task, seed), "candidate": candidate, "task": task, "seed": seed,
               "env_id": spec.env_id, "overrides": CANDIDATES[candidate], "bar": bar, "window": window,
-              "budget": budget, "reached_step": reached["step"], "stopped": stopped,
+              "budget": budget, "reached_step": watch.reached_step, "stopped": stopped,
               "env_steps": int(training["env_step"].max()) if len(training) else 0,
-              "world_model_updates": int(agent.updates()["world_model_updates"]),
+              "world_model_updates": int(table["world_model_updates"].max()),
               "cpu_s": time.process_time() - cpu, "wall_s": time.perf_counter() - start,
               "final_mean": float(training["ret"].tail(window).mean()), "commit": made_at,
-              "config": json.loads(json.dumps(config.dreamer.as_dict(), default=repr))}
+              "config": json.loads(json.dumps(spec.agent_config().dreamer.as_dict(), default=repr))}
     return table, record
 
 

@@ -23,17 +23,10 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-import torch
-
 HERE = Path(__file__).resolve().parent
 OUT = HERE / "runs"
 BUDGET = 1_200_000
 BAR, WINDOW, HOLD = 0.9079, 100, 100_000
-
-
-class Held(Exception):
-    """Raised by the recorder once a run has reached the bar and held it for ``HOLD`` more steps."""
 
 
 def source_spec(seed: int):
@@ -44,43 +37,21 @@ def source_spec(seed: int):
 
 
 def train_one(seed: int) -> tuple:
-    from otta_lib.agents import base, get_family
-    from otta_lib.experiments.recording import EpisodeRecorder
+    from otta_lib.experiments import runner
+    from otta_lib.experiments.recording import BarWatch
 
     spec = source_spec(seed)
-    torch.set_num_threads(1)
-    family, config = get_family(spec.agent), spec.agent_config()
-    agent = family.build(spec, config)
-    recorder = EpisodeRecorder(spec, agent, family.make_eval_env(spec, config), progress=False)
-    reached = {"step": None}
-    record_step = recorder.step
-
-    def step(env_step, rewards, dones, infos, phase):
-        record_step(env_step, rewards, dones, infos, phase)
-        rets = [row["ret"] for row in recorder.rows if not row["eval"]]
-        if reached["step"] is None and len(rets) >= WINDOW and np.mean(rets[-WINDOW:]) >= BAR:
-            reached["step"] = int(env_step)
-        if reached["step"] is not None and env_step >= reached["step"] + HOLD:
-            raise Held
-
-    recorder.step = step
+    watch = BarWatch(BAR, WINDOW, HOLD)
     start, cpu = time.perf_counter(), time.process_time()
-    stopped = "budget"
-    try:
-        agent.learn(spec.total_steps, recorder)
-    except Held:
-        stopped = "held"
-    finally:
-        recorder.close()
-        base.close(agent)
-    table = base.finish(agent, recorder.table())
+    table = runner.train(spec, progress=False, stop_when=watch)
+    stopped = "held" if table.attrs["stopped_early"] else "budget"
     training = table[~table["eval"].astype(bool)]
     rets = training["ret"].to_numpy()
-    held = reached["step"] is not None and bool(
-        (training.loc[training["env_step"] >= reached["step"], "ret"].rolling(WINDOW).mean().dropna() >= 0.8).all())
+    held = watch.reached_step is not None and bool(
+        (training.loc[training["env_step"] >= watch.reached_step, "ret"].rolling(WINDOW).mean().dropna() >= 0.8).all())
     head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=HERE).stdout.strip()
     record = {"seed": seed, "env_id": spec.env_id, "n_envs": spec.n_envs, "agent_kwargs": spec.agent_kwargs,
-              "budget": BUDGET, "bar": BAR, "window": WINDOW, "hold": HOLD, "reached_step": reached["step"],
+              "budget": BUDGET, "bar": BAR, "window": WINDOW, "hold": HOLD, "reached_step": watch.reached_step,
               "held_above_0.8": held, "stopped": stopped, "env_steps": int(training["env_step"].max()),
               "final_mean": float(rets[-WINDOW:].mean()), "cpu_s": time.process_time() - cpu,
               "wall_s": time.perf_counter() - start, "commit": head}
