@@ -90,6 +90,10 @@ QUEUES["v2-then-doorkey"] = ([("v2-r32", "lava", 0), ("v2-r32", "doorkey", 0), (
                               ("lr10-r32", "doorkey", 4), ("v2-r32", "doorkey", 1)] + QUEUES["main"])
 # Session of 2026-12-25 (third): the ratio-64 cartpole question alone (chapter 5's dm_control novelty waits on it).
 QUEUES["cartpole-r64"] = [("lr10-r64", "cartpole", s) for s in (0, 1, 2)]
+# Session of 2026-12-25 (fourth): does half the replay (ratio 16) learn the grids in as few env steps? At ratio 32 an
+# update is ~29 CPU-min per 100k env steps on DoorKey, which makes chapters 5 and 6's Dreamer runs ~2 h each; if
+# ratio 16 learns as fast, those sweeps cost half. Lava first (a quick answer), then DoorKey.
+QUEUES["r16-grids"] = [("lr10-r16", t, s) for t in ("lava", "doorkey") for s in (0, 1, 2)]
 
 
 def run_id(candidate: str, task: str, seed: int) -> str:
