@@ -271,7 +271,7 @@ def selectors(out: str = "data/bench/dreamer_selectors.json", updates: int = 6, 
     from otta_lib.experiments.presets import sweep
 
     torch.set_num_threads(1)
-    base = next(s for s in sweep("worldcloner", "small") if s.agent == "dreamerv2" and s.novelty == "DoorKeyChange")
+    base = next(s for s in sweep("dops", "small") if s.agent == "dreamerv3" and s.novelty == "DoorKeyChange")
     agents = {}
     for name in ("dreamerv3", "dreamerv3-cr", "dops"):
         spec = replace(base, agent=name, agent_kwargs={"preset": "small", "prefill": 10**9})
