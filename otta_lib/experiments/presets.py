@@ -62,15 +62,19 @@ _WORLDCLONER = {
     # return on DoorKey-6x6 at 106k-150k (4 of 4 seeds) and on LavaShortcutMaze-6x6 at 14k-24k (5 of 5). It gets
     # its own source budgets (issue 33: "a Dreamer's source budget may differ from PPO's, as long as every agent
     # converges before the injection"): 200k on DoorKey (a third over its slowest seed), 60k on the lava maze
-    # (2.5x its slowest), and PPO's post-novelty budgets, so adaptation is compared in env steps after the
-    # injection. 5 seeds: ~33 core-hours at ~28 CPU-min per 100k steps.
+    # (2.5x its slowest). After the injection it gets 200k on DoorKey and 300k on the lava maze, not PPO's 300k /
+    # 300k / 500k: at ~28 CPU-min per 100k env steps a run must end within about two hours to finish on this
+    # 2-core machine at all (a run's checkpoint does not outlive the session; only finished shards do), so every
+    # Dreamer run is at most 400k steps. Adaptation is compared in env steps after the injection, over the horizon
+    # both agents ran. 5 seeds: ~27 core-hours.
     "small": dict(sizes={"DoorKeyChange": 6, "LavaProof": 6, "LavaHurts": 6},
                   budgets={"DoorKeyChange": (900_000, 300_000), "LavaProof": (300_000, 300_000),
                            "LavaHurts": (30_000, 500_000)},
                   n_envs=4, eval_every=20_000, eval_episodes=5, max_episode_steps=None,
                   agent_kwargs={"n_steps": 512}, seeds=tuple(range(10)),
                   dreamer="dreamerv3", dreamer_kwargs={"preset": "small"}, dreamer_seeds=tuple(range(5)),
-                  dreamer_pre_steps={"DoorKeyChange": 200_000, "LavaProof": 60_000, "LavaHurts": 60_000}),
+                  dreamer_pre_steps={"DoorKeyChange": 200_000, "LavaProof": 60_000, "LavaHurts": 60_000},
+                  dreamer_post_steps={"DoorKeyChange": 200_000, "LavaProof": 300_000, "LavaHurts": 300_000}),
     # The thesis injects after 50k episodes on 8x8 grids with 3 runs; the runner injects by env steps.
     "paper": dict(sizes={"DoorKeyChange": 8, "LavaProof": 8, "LavaHurts": 8},
                   budgets=dict.fromkeys(("DoorKeyChange", "LavaProof", "LavaHurts"), (2_500_000, 2_500_000)),
@@ -94,18 +98,19 @@ def worldcloner_sweep(scale: str) -> list[RunSpec]:
     budgets = preset.pop("budgets")  # novelty -> (steps before, steps after the injection)
     dreamer, dreamer_kwargs = preset.pop("dreamer"), preset.pop("dreamer_kwargs")
     dreamer_seeds, dreamer_pre = preset.pop("dreamer_seeds", seeds), preset.pop("dreamer_pre_steps", {})
+    dreamer_post = preset.pop("dreamer_post_steps", {})
     ppo_kwargs = preset.pop("agent_kwargs")
 
     def runs(novelty):
         ablation = scale == "small" and novelty == IMAGINATION_ABLATION[1]
         for agent in WORLDCLONER_AGENTS + ((IMAGINATION_ABLATION[0],) if ablation else ()):
-            yield from ((agent, seed, budgets[novelty][0], ppo_kwargs) for seed in seeds)
-        yield from ((dreamer, seed, dreamer_pre.get(novelty, budgets[novelty][0]), dreamer_kwargs)
-                    for seed in dreamer_seeds)
+            yield from ((agent, seed, *budgets[novelty], ppo_kwargs) for seed in seeds)
+        yield from ((dreamer, seed, dreamer_pre.get(novelty, budgets[novelty][0]),
+                     dreamer_post.get(novelty, budgets[novelty][1]), dreamer_kwargs) for seed in dreamer_seeds)
 
     return [RunSpec(experiment="worldcloner", novelty=novelty, size=size, agent=agent, seed=seed, scale=scale,
-                    pre_steps=pre, post_steps=budgets[novelty][1], agent_kwargs=kwargs, **preset)
-            for novelty, size in sizes.items() for agent, seed, pre, kwargs in runs(novelty)]
+                    pre_steps=pre, post_steps=post, agent_kwargs=kwargs, **preset)
+            for novelty, size in sizes.items() for agent, seed, pre, post, kwargs in runs(novelty)]
 
 
 # Chapter 4: the eleven agents (PPO and ten exploration methods) through five novelties. ``paper`` is the appendix
