@@ -362,6 +362,24 @@ def injection_step(table: pd.DataFrame, phase: str = "post") -> float:
     return _injection(df, phase, None)[0]
 
 
+def within_post_steps(table: pd.DataFrame, post_steps: int, *, injection_step: float) -> pd.DataFrame:
+    """``table`` as it would read had the run stopped ``post_steps`` env steps after ``injection_step``: its rows
+    at or before ``injection_step + post_steps`` (the training episodes that had ended by then, the evaluations
+    played by then). Agents whose post-novelty budgets differ are compared over the horizon both ran: every
+    metric of the shortened table reads as the shorter run's does (its asymptote the last episodes before the
+    horizon; an adaptation after it not reached). Raises ``ValueError`` for a bad ``post_steps`` or
+    ``injection_step``, or a horizon that leaves no post-novelty episode."""
+    post_steps = _check_int("post_steps", post_steps)
+    injection_step = _check_finite_number("injection_step", injection_step)
+    if "env_step" not in getattr(table, "columns", ()):
+        raise ValueError("within_post_steps needs a run table with an env_step column")
+    kept = table[table["env_step"] <= injection_step + post_steps]
+    if not (kept["env_step"] > injection_step).any():
+        raise ValueError(f"no episode of the run ends within {post_steps:,} env steps after the injection at "
+                         f"{injection_step:,.0f}: nothing after the novelty to read")
+    return kept
+
+
 def smoothed_returns(
     table: pd.DataFrame,
     phase: str = "post",

@@ -58,6 +58,25 @@ def test_injection_step_is_end_of_last_pre_training_episode(run):
     assert M.injection_step(run) == 200  # 20 pre episodes x 10 steps
 
 
+def test_a_run_read_within_a_shorter_post_novelty_horizon_reads_as_the_shorter_run():
+    """Over the first 100 post-novelty steps (10 episodes: 5 failures, 5 successes) the run has not yet reached
+    its final asymptote; read over its whole 300 steps it has. The shortened table is the shorter run's."""
+    long = make_table(PRE, POST, evals=[(19, "post", "stochastic", [0.0]), (34, "post", "stochastic", [1.0])])
+    injection = 200
+    short = M.within_post_steps(long, 100, injection_step=injection)
+    assert short["env_step"].max() == injection + 100 and len(short) == 20 + 10 + 1   # the later evaluation dropped
+    pd.testing.assert_frame_equal(short.reset_index(drop=True),
+                                  make_table(PRE, POST[:10], evals=[(19, "post", "stochastic", [0.0])]))
+    assert M.asymptotic_performance(short, last_n=10) == 0.5 and M.asymptotic_performance(long, last_n=10) == 1.0
+    assert M.within_post_steps(long, 10**6, injection_step=injection).equals(long)
+    with pytest.raises(ValueError, match="post_steps must be an integer >= 1, got 0"):
+        M.within_post_steps(long, 0, injection_step=injection)
+    with pytest.raises(ValueError, match="injection_step must be a finite number"):
+        M.within_post_steps(long, 100, injection_step=float("nan"))
+    with pytest.raises(ValueError, match="no episode of the run ends within 5 env steps after the injection at 200"):
+        M.within_post_steps(long, 5, injection_step=injection)
+
+
 def test_adaptive_efficiency_trailing_window(run):
     # Asymptote = 1.0, level 0.95: the trailing 10-episode mean is 1.0 first at post episode 15 (episodes
     # 6..15 all successes), which ends at 200 + 15*10 = 350. A centred window would stop 5 episodes early.
