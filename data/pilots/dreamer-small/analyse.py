@@ -69,18 +69,42 @@ def runs_table() -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+# The issue's goal per task: at least GOAL_SEEDS of PLANNED_SEEDS seeds reach the bar within half of PPO's median
+# env steps, at no more than GOAL_CPU_MIN CPU-minutes per 100k env steps (the candidate's median run).
+PLANNED_SEEDS, GOAL_SEEDS, GOAL_CPU_MIN = 5, 4, 30.0
+
+
+def goal_verdict(within: int, seeds: int, cpu_min_per_100k: float) -> str:
+    """'met', 'not met' or 'undecided' for one candidate on one task, from the seeds run so far.
+
+    The seed count is decided before all seeds have run once the seeds still to run cannot change it: ``within``
+    of ``seeds`` is already at the goal, or stays below it even if every remaining seed succeeded. The cost is
+    decided by the runs made (a median over one run is still a measurement of that candidate's update cost).
+    """
+    if not 0 <= within <= seeds <= PLANNED_SEEDS:
+        raise ValueError(f"need 0 <= within <= seeds <= {PLANNED_SEEDS}, got within={within}, seeds={seeds}")
+    if cpu_min_per_100k > GOAL_CPU_MIN:
+        return "not met"
+    if within >= GOAL_SEEDS:
+        return "met"
+    if within + (PLANNED_SEEDS - seeds) < GOAL_SEEDS:
+        return "not met"
+    return "undecided"
+
+
 def summary(runs: pd.DataFrame, ppo: pd.DataFrame) -> pd.DataFrame:
     ppo_steps = ppo.groupby("task")["reached_step"].median()
     rows = []
     for (candidate, task), group in runs.groupby(["candidate", "task"]):
         goal = ppo_steps[task] / 2
+        within = int((group["reached_step"] <= goal).sum())
+        cpu = group["cpu_min_per_100k"].median()
         rows.append({"candidate": candidate, "task": task, "seeds": len(group),
                      "reached_bar": int(np.isfinite(group["reached_step"]).sum()),
-                     "within_half_of_ppo": int((group["reached_step"] <= goal).sum()),
+                     "within_half_of_ppo": within,
                      "median_reached_step": group["reached_step"].median(), "ppo_median_step": ppo_steps[task],
-                     "goal_step": goal, "cpu_min_per_100k": group["cpu_min_per_100k"].median(),
-                     "meets_goal": bool((group["reached_step"] <= goal).sum() >= 4 and len(group) >= 5
-                                        and group["cpu_min_per_100k"].median() <= 30)})
+                     "goal_step": goal, "cpu_min_per_100k": cpu,
+                     "goal": goal_verdict(within, len(group), cpu)})
     return pd.DataFrame(rows)
 
 

@@ -91,12 +91,11 @@ SMALL_SCHEDULE = dict(batch_size=16, seq_len=32, horizon=15, train_ratio=8.0, pr
 #: What the pilot measured at this setting (seed-for-seed the PPO runs' seeds; bar = 95% of PPO's converged return;
 #: goal = half of PPO's median env steps to the bar): LavaShortcutMaze-6x6 reached the bar at 15.5k, 13.9k, 21.0k,
 #: 19.6k and 23.5k env steps (5 of 5 seeds; goal 20.9k, so 3 of 5 within it), DoorKey-6x6 at 106k, 119k, 150k and
-#: 124k (4 of 4; goal 179k, all within it), at 24-34 CPU-min per 100k env steps under load (DoorKey's median 29);
-#: dm_control cartpole balance did NOT reach it in 120k on 2 of 2 seeds (returns 544 and 571 at 100-120k and rising;
-#: goal 82k; ~42 CPU-min per 100k). So on the grids the preset meets the step goal on 7 of the 9 seeds run so far and
-#: sits at the CPU goal's edge; on cartpole it misses both.
-#: The pilot's table (data/pilots/dreamer-small/table.csv) is the current count; fewer than the issue's 5 seeds per
-#: task so far.
+#: 124k (4 of 4; goal 174k over chapter 3's 10 PPO seeds, all within it), at 24-34 CPU-min per 100k env steps under
+#: load (DoorKey's median 29); dm_control cartpole balance did NOT reach it in 120k on 2 of 2 seeds (returns 544 and
+#: 571 at 100-120k and rising, on PPO's own curve; goal 82k; ~42 CPU-min per 100k). The issue's goal (>= 4 of 5
+#: seeds within half of PPO's steps, <= 30 CPU-min per 100k) is met on DoorKey-6x6 and not met on the lava maze
+#: (3 of 5) or cartpole (steps and cost): data/pilots/dreamer-small/README.md says why, table.csv counts.
 V3_SMALL = dict(wm_lr=1e-3, actor_lr=3e-4, critic_lr=3e-4, train_ratio=32.0)
 
 #: DreamerV2 ``small`` on NovGrid (its Atari column, discrete actions): V2's learning rates x10 and γ = 0.95.
