@@ -5,6 +5,7 @@ Most scenarios run on LavaShortcutMaze-6x6 with ``max_episode_steps=2``: the goa
 so every episode returns 0 -- the situation in which the plateau test used to declare convergence.
 """
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -176,6 +177,36 @@ def test_steps_through_splits_a_timeline():
     assert got["learning"].tolist() == [0, 100, 300, 300, 300, 300]
     assert got["frozen"].tolist() == [0, 0, 0, 100, 150, 150]
     assert got["adapting"].tolist() == [0, 0, 0, 0, 0, 550]
+
+
+def test_mode_after_an_env_step_is_the_mode_of_the_next_step():
+    from otta_lib.agents.worldcloner.agent import ModeLog
+    log = ModeLog()
+    log.switch(0, "learning", "start")
+    log.switch(300, "frozen", "converged")
+    log.switch(450, "adapting", "detection")
+    # a switch at k: steps 1..k in the old mode, k + 1 on in the new one
+    assert [log.mode_after(k) for k in (0, 299, 300, 449, 450, 10**6)] == [
+        "learning", "learning", "frozen", "frozen", "adapting", "adapting"]
+    with pytest.raises(ValueError, match="no switches"):
+        ModeLog().mode_after(0)
+    late = ModeLog()
+    late.switch(10, "learning", "start")
+    with pytest.raises(ValueError, match="env_step 5 precedes"):
+        late.mode_after(5)
+
+
+def test_a_mode_log_round_trips_through_its_record():
+    from otta_lib.agents.worldcloner.agent import ModeLog
+    log = ModeLog()
+    log.switch(0, "learning", "start")
+    log.count(300)
+    log.switch(300, "frozen", "converged")
+    log.count(20)
+    back = ModeLog.from_dict(json.loads(json.dumps(log.as_dict())))
+    assert back.as_dict() == log.as_dict() and back.mode == "frozen"
+    with pytest.raises(ValueError, match=r"unknown WorldCloner mode\(s\) \['sleeping'\]"):
+        ModeLog.from_dict({"steps": {"sleeping": 1}, "switches": []})
 
 
 def test_the_episode_table_and_manifest_carry_the_mode_steps(tmp_path):

@@ -154,8 +154,28 @@ class ModeLog:
             out[switch["to"]] += np.clip(np.minimum(env_steps, end) - switch["env_step"], 0, None)
         return out
 
+    def mode_after(self, env_step: int) -> str:
+        """The mode of the steps after env step ``env_step``: the one step ``env_step + 1`` is taken in. With
+        ``env_step`` the injection step, the mode the novelty found the agent in."""
+        if not self.switches:
+            raise ValueError("this ModeLog has no switches: it records no mode at any env step")
+        if env_step < self.switches[0]["env_step"]:
+            raise ValueError(f"env_step {env_step} precedes the log's start at {self.switches[0]['env_step']}")
+        return next(s["to"] for s in reversed(self.switches) if s["env_step"] <= env_step)
+
     def as_dict(self) -> dict:
         return {"steps": dict(self.steps), "switches": [dict(s) for s in self.switches]}
+
+    @classmethod
+    def from_dict(cls, record: dict) -> "ModeLog":
+        """The log :meth:`as_dict` wrote (a manifest's ``modes``)."""
+        log = cls()
+        unknown = set(record["steps"]) - set(MODES)
+        if unknown:
+            raise ValueError(f"unknown WorldCloner mode(s) {sorted(unknown)} in the record; allowed: {list(MODES)}")
+        log.steps.update({mode: int(n) for mode, n in record["steps"].items()})
+        log.switches = [dict(s) for s in record["switches"]]
+        return log
 
 
 class DetectionLog(list):
