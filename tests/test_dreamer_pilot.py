@@ -22,8 +22,9 @@ def analyse():
         module = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(module)
         yield module
-    finally:
-        sys.path.remove(str(PILOT))
+    finally:  # leave no pilot folder on the path and no module named "pilot" behind
+        sys.path[:] = [entry for entry in sys.path if entry != str(PILOT)]
+        sys.modules.pop("pilot", None)
 
 
 @pytest.mark.parametrize("within, seeds, cpu, verdict", [
