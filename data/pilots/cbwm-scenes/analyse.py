@@ -55,14 +55,17 @@ def plot(runs: pd.DataFrame, budgets: dict[str, int]) -> None:
     fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 3.6), squeeze=False)
     for ax, task in zip(axes[0], tasks):
         group = runs[runs["task"] == task]
+        if group.empty:
+            ax.set_axis_off()
+            ax.text(0.5, 0.5, f"{task}: not run", ha="center", va="center", transform=ax.transAxes)
+            continue
         for _, row in group.iterrows():
             table = pd.read_parquet(HERE / "runs" / f"{task}-s{row['seed']}.parquet")
             train = table[~table["eval"].astype(bool)]
             ax.plot(train["env_step"], train["ret"].rolling(WINDOW).mean(), lw=1, label=f"seed {row['seed']}")
-        if len(group):
-            ax.axhline(group["bar"].iloc[0], ls="--", color="k", lw=0.8, label="bar: 95% of the expert")
+        ax.axhline(group["bar"].iloc[0], ls="--", color="k", lw=0.8, label="bar: 95% of the expert")
         ax.axvline(budgets[task], ls=":", color="k", lw=0.8, label=f"small's phase budget ({budgets[task]:,})")
-        ax.set(title=f"{task} ({TASKS[task][0]}, {TASKS[task][1]} phase), from scratch", xlabel="env steps",
+        ax.set(title=f"{task} ({TASKS[task][1]} phase's task), from scratch", xlabel="env steps",
                ylabel=f"mean return, last {WINDOW} episodes")
         ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1e3:.0f}k"))
         ax.legend(fontsize=6)
