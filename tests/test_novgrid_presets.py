@@ -12,8 +12,7 @@ from otta_lib.experiments.presets import sweep
 PILOT = Path(__file__).resolve().parent.parent / "data/pilots/ppo-doorkey-budget/runs"
 
 
-# Chapter 6 joins this list when its 10-seed rerun lands (its small preset still injects at 500k on main).
-@pytest.mark.parametrize("experiment", ["novgrid"])
+@pytest.mark.parametrize("experiment", ["novgrid", "worldcloner"])
 def test_the_doorkey_source_budget_covers_every_converging_seed_of_ppos_budget_pilot(experiment):
     """The thesis injects after every agent converged: the small DoorKeyChange source is at least the steps at which
     the slowest seed of the PPO budget pilot that converged at all reached the bar (data/pilots/ppo-doorkey-budget)."""

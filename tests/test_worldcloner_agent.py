@@ -132,3 +132,28 @@ def test_same_spec_same_table():
 def test_worldcloner_spec_round_trips():
     spec = smoke_spec(mix_ratio=0.5)
     assert RunSpec.from_dict(spec.as_dict()) == spec and spec.agent_config().worldcloner.mix_ratio == 0.5
+
+
+# ------------------------------------------------------------------------------------------ one PPO baseline (issue 34)
+def test_chapters_3_4_and_6_share_one_ppo_configuration_at_small():
+    """One PPO baseline per scale: with 3 sub-envs chapter 6's PPO converged on DoorKeyChange in 2 of 5 runs where
+    chapter 3's, with 4, did in 5 of 5 -- two baselines under one name. (``smoke`` is plumbing, and ``paper`` is
+    each chapter's own published setup.)"""
+    configs = {}
+    for experiment in ("novgrid", "exploration", "worldcloner"):
+        for s in sweep(experiment, "small"):
+            if s.agent == "ppo":
+                configs.setdefault(experiment, set()).add((s.n_envs, tuple(sorted(s.agent_kwargs.items()))))
+    assert all(len(c) == 1 for c in configs.values()), configs
+    assert len(set.union(*configs.values())) == 1, configs
+
+
+def test_worldcloners_eta_at_small_is_the_nearest_to_the_thesis_that_four_real_columns_allow():
+    spec = next(s for s in sweep("worldcloner", "small") if s.agent == "worldcloner")
+    config = spec.agent_config().worldcloner
+    n_imagined = config.imagined_columns(spec.n_envs)
+    assert (spec.n_envs, n_imagined) == (4, 3)
+    assert min(range(1, 8), key=lambda k: abs(4 / (4 + k) - 0.6)) == n_imagined
+    assert config.effective_mix_ratio(spec.n_envs) == 4 / 7 and config.effective_mix_ratio(3) == 0.6
+    assert WorldClonerConfig(mix_ratio=1.0).effective_mix_ratio(4) == 1.0
+

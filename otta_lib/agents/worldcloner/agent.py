@@ -100,6 +100,11 @@ class WorldClonerConfig:
             raise ValueError("mix_ratio 0 means no real data at all; WorldCloner needs real transitions")
         return int(round(n_real * (1 - self.mix_ratio) / self.mix_ratio))
 
+    def effective_mix_ratio(self, n_real: int) -> float:
+        """The fraction of real data an update actually has with ``n_real`` real columns: ``mix_ratio`` rounded to
+        whole imagined columns (4 real columns at the thesis's 0.6 give 3 imagined ones, so 4/7 = 0.571)."""
+        return n_real / (n_real + self.imagined_columns(n_real))
+
 
 def policy_converged(rollout_means: Sequence[float], config: WorldClonerConfig) -> bool:
     """Whether the policy has converged, from the 100-episode mean return at the end of each rollout.
