@@ -303,7 +303,7 @@ FIGURES: dict[str, tuple[str, str]] = {
     "exploration_performance_profiles": (
         "Fig. 4.C", "A curve above another at every threshold τ dominates it; crossing curves rank differently "
                     "by threshold."),
-    "worldcloner_dreamerv2_critic": (
+    "worldcloner_dreamer_critic": (
         "Fig. 6.A", "Compare the critic's value (right) with the return the same run achieved (left): a critic "
                     "above the ceiling believed in returns it never got."),
     "worldcloner_accuracy_curve": (

@@ -122,7 +122,8 @@ def test_chapter_6_reads_a_failure_to_adapt_as_one():
     # n = 4 sat beside a column with n = 5
     per_run = table("worldcloner", "per_run_metrics")
     t61 = pd.read_csv(FIGURES / f"table_6_1_worldcloner_{scale_of('worldcloner')}_vs_thesis.csv", keep_default_na=False)
-    label = {"WorldCloner": "worldcloner", "PPO": "ppo", "DreamerV2": "dreamerv2"}
+    label = {"WorldCloner": "worldcloner", "PPO": "ppo", "DreamerV2": "dreamerv2",
+             "DreamerV3 (thesis: DreamerV2)": "dreamerv3"}  # small's Dreamer column (presets, _WORLDCLONER)
     effs = [c for c in t61.columns if "| ours" in c and ("efficiency" in c)]
     assert len(effs) == 2
     checked = 0

@@ -80,14 +80,38 @@ def test_pixels_on_dm_control_are_refused():
         tiny("dreamerv2", "CartpolePoleLengthIncrease", observation="pixels")
 
 
-@pytest.mark.parametrize("scale", ["smoke", "small", "paper"])
-def test_chapter_6_runs_dreamerv2_on_every_task_with_the_other_agents_budgets(scale):
+@pytest.mark.parametrize("scale", ["smoke", "paper"])
+def test_chapter_6_runs_the_theses_dreamerv2_on_every_task_with_the_other_agents_budgets(scale):
     specs = sweep("worldcloner", scale)
     budget = {(s.novelty, s.seed): (s.pre_steps, s.post_steps, s.n_envs) for s in specs if s.agent == "ppo"}
     dreamer = [s for s in specs if s.agent == "dreamerv2"]
     assert {(s.novelty, s.seed) for s in dreamer} == set(budget)
     assert all(budget[(s.novelty, s.seed)] == (s.pre_steps, s.post_steps, s.n_envs) for s in dreamer)
     assert all(s.agent_config().dreamer.version == "v2" for s in dreamer)
+
+
+def test_chapter_6_at_small_runs_a_dreamerv3_that_learns_each_source_before_the_injection():
+    """DreamerV2 does not learn DoorKey at small; the column is DreamerV3 small, on a source budget that covers
+    every seed of issue 33's pilot with room to spare, on PPO's sub-envs, and on a post-novelty budget no longer
+    than PPO's whose whole run fits one session of this machine (at most 400k env steps)."""
+    from pathlib import Path
+
+    specs = sweep("worldcloner", "small")
+    assert not [s for s in specs if s.agent == "dreamerv2"]
+    ppo = {s.novelty: (s.post_steps, s.n_envs) for s in specs if s.agent == "ppo"}
+    dreamer = [s for s in specs if s.agent == "dreamerv3"]
+    assert {s.novelty for s in dreamer} == set(ppo) and len({s.seed for s in dreamer}) >= 5
+    assert all(ppo[s.novelty][1] == s.n_envs and 200_000 <= s.post_steps <= ppo[s.novelty][0] for s in dreamer)
+    assert max(s.total_steps for s in dreamer) <= 400_000
+    config = dreamer[0].agent_config().dreamer
+    assert (config.version, config.train_ratio, config.wm_lr) == ("v3", 32.0, 1e-3)   # the piloted candidate
+    pilot = pd.read_csv(Path(__file__).parents[1] / "data/pilots/dreamer-small/runs.csv")
+    pilot = pilot[pilot.candidate == "lr10-r32"]
+    task = {"DoorKeyChange": "doorkey", "LavaProof": "lava", "LavaHurts": "lava"}
+    for spec in dreamer:
+        reached = pilot[pilot.task == task[spec.novelty]].reached_step
+        assert len(reached) >= 4 and np.isfinite(reached).all(), spec.novelty
+        assert spec.pre_steps >= 1.25 * reached.max(), (spec.novelty, spec.pre_steps, reached.max())
 
 
 class Killed(Exception):

@@ -36,53 +36,81 @@ def novgrid_sweep(scale: str) -> list[RunSpec]:
 
 
 # Chapter 6: WorldCloner, PPO and DreamerV2 on DoorKeyChange (DoorKey), LavaProof and LavaHurts
-# (LavaShortcutMaze). All agents act in the same number of real envs (3) for the same env steps, WorldCloner adding
-# 2 imagined columns after detection (η = 0.6). ``agent_kwargs`` are PPO's (both PPO agents), ``dreamer_kwargs``
+# (LavaShortcutMaze). All agents act in the same number of real envs for the same env steps. At ``small`` that is
+# chapter 3's PPO configuration, 4 sub-envs and 512-step rollouts (one PPO baseline for chapters 3, 4 and 6 at a
+# scale, issue 34: with 3 sub-envs PPO converged on DoorKeyChange in 2 of 5 runs here against 5 of 5 in chapter 3),
+# so WorldCloner adds 3 imagined columns after detection: η = 4/7 = 0.571, the nearest to the thesis's 0.6 that
+# 4 real columns allow (0.6 exactly needs 6 real columns, which changes PPO's rollout). ``smoke`` and ``paper``
+# keep 3 real and 2 imagined columns (η = 0.6). ``agent_kwargs`` are PPO's (both PPO agents), ``dreamer_kwargs``
 # DreamerV2's: its size preset of the same name (``small``: train ratio 4, see otta_lib.agents.dreamer.config).
 _WORLDCLONER = {
     "smoke": dict(sizes={"DoorKeyChange": 6, "LavaProof": 6, "LavaHurts": 6},
                   budgets=dict.fromkeys(("DoorKeyChange", "LavaProof", "LavaHurts"), (768, 768)),
                   n_envs=3, eval_every=768, eval_episodes=1, max_episode_steps=40,
                   agent_kwargs={"n_steps": 128, "batch_size": 64, "n_epochs": 1}, seeds=(0,),
-                  dreamer_kwargs={"preset": "smoke", "train_ratio": 8.0}),
-    # DoorKey-6x6 needs about 500k steps for PPO to converge (the NovGrid study); the lava maze is a fixed layout.
-    # LavaHurts: PPO learns the lava path in under 30k steps (3-seed pilot: last-100 return 0.992-0.993 at 30k);
-    # after 300k on it, none of the five first small runs recovered in 300k post-novelty steps (return 0), and
-    # in a 30k + 500k pilot 2 of 3 seeds found the long path (after ~100k and ~250k), one did not.
+                  dreamer="dreamerv2", dreamer_kwargs={"preset": "smoke", "train_ratio": 8.0}),
+    # DoorKeyChange: 900k before the injection, as in chapter 3 (PPO's budget pilot: 9 of 10 seeds converge by
+    # 787k, one never in 1.2M; the thesis injects "well after all agents had converged"); the lava maze is a fixed
+    # layout. LavaHurts: PPO learns the lava path in under 30k steps (3-seed pilot: last-100 return 0.992-0.993 at
+    # 30k); after 300k on it, none of the five first small runs recovered in 300k post-novelty steps (return 0), and
+    # in a 30k + 500k pilot 2 of 3 seeds found the long path (after ~100k and ~250k), one did not. Whether a run
+    # recovers there is close to a draw for every agent of this chapter (3 of 10 PPO seeds; SB3's per-minibatch
+    # advantage normalisation once every return is 0, data/pilots/worldcloner-lavahurts): 10 seeds, not 5.
+    # The model-based column is DreamerV3 ``small`` here, not the thesis's DreamerV2: at this budget DreamerV2
+    # never learnt DoorKeyChange's source (5 of 5 shipped runs at return <= 0.07 for 800k steps; at train ratio 32
+    # seed 0 still at 0.05 after 180k, data/pilots/dreamer-small), while DreamerV3 small reached 95% of PPO's
+    # return on DoorKey-6x6 at 106k-150k (4 of 4 seeds) and on LavaShortcutMaze-6x6 at 14k-24k (5 of 5). It gets
+    # its own source budgets (issue 33: "a Dreamer's source budget may differ from PPO's, as long as every agent
+    # converges before the injection"): 200k on DoorKey (a third over its slowest seed), 60k on the lava maze
+    # (2.5x its slowest). After the injection it gets 200k on DoorKey and 300k on the lava maze, not PPO's 300k /
+    # 300k / 500k: at ~28 CPU-min per 100k env steps a run must end within about two hours to finish on this
+    # 2-core machine at all (a run's checkpoint does not outlive the session; only finished shards do), so every
+    # Dreamer run is at most 400k steps. Adaptation is compared in env steps after the injection, over the horizon
+    # both agents ran. 5 seeds: ~27 core-hours.
     "small": dict(sizes={"DoorKeyChange": 6, "LavaProof": 6, "LavaHurts": 6},
-                  budgets={"DoorKeyChange": (500_000, 300_000), "LavaProof": (300_000, 300_000),
+                  budgets={"DoorKeyChange": (900_000, 300_000), "LavaProof": (300_000, 300_000),
                            "LavaHurts": (30_000, 500_000)},
-                  n_envs=3, eval_every=20_000, eval_episodes=5, max_episode_steps=None,
-                  agent_kwargs={"n_steps": 512}, seeds=(0, 1, 2, 3, 4), dreamer_kwargs={"preset": "small"}),
+                  n_envs=4, eval_every=20_000, eval_episodes=5, max_episode_steps=None,
+                  agent_kwargs={"n_steps": 512}, seeds=tuple(range(10)),
+                  dreamer="dreamerv3", dreamer_kwargs={"preset": "small"}, dreamer_seeds=tuple(range(5)),
+                  dreamer_pre_steps={"DoorKeyChange": 200_000, "LavaProof": 60_000, "LavaHurts": 60_000},
+                  dreamer_post_steps={"DoorKeyChange": 200_000, "LavaProof": 300_000, "LavaHurts": 300_000}),
     # The thesis injects after 50k episodes on 8x8 grids with 3 runs; the runner injects by env steps.
     "paper": dict(sizes={"DoorKeyChange": 8, "LavaProof": 8, "LavaHurts": 8},
                   budgets=dict.fromkeys(("DoorKeyChange", "LavaProof", "LavaHurts"), (2_500_000, 2_500_000)),
                   n_envs=3, eval_every=50_000, eval_episodes=10, max_episode_steps=None,
-                  agent_kwargs={}, seeds=(0, 1, 2), dreamer_kwargs={"preset": "paper", "domain": "atari"}),
+                  agent_kwargs={}, seeds=(0, 1, 2), dreamer="dreamerv2",
+                  dreamer_kwargs={"preset": "paper", "domain": "atari"}),
 }
-WORLDCLONER_AGENTS = ("worldcloner", "ppo", "dreamerv2")
+WORLDCLONER_AGENTS = ("worldcloner", "ppo")  # and the scale's model-based baseline, ``_WORLDCLONER[scale]["dreamer"]``
 # The imagination ablation (WorldCloner adapting on real data only) where WorldCloner did not recover at small:
 # on LavaHurts all five WorldCloner runs stayed at return 0 for 500k post-novelty steps while PPO recovered in 4.
 IMAGINATION_ABLATION = ("worldcloner-real", "LavaHurts")
 
 
 def worldcloner_sweep(scale: str) -> list[RunSpec]:
-    """Chapter 6's study: WorldCloner, PPO and DreamerV2 through DoorKeyChange, LavaProof and LavaHurts.
+    """Chapter 6's study: WorldCloner, PPO and a Dreamer through DoorKeyChange, LavaProof and LavaHurts.
 
-    At ``small`` it adds the imagination ablation :data:`IMAGINATION_ABLATION` on LavaHurts."""
+    The Dreamer is the thesis's DreamerV2 except at ``small`` (DreamerV3, with its own source budgets and seeds;
+    see the preset). At ``small`` it adds the imagination ablation :data:`IMAGINATION_ABLATION` on LavaHurts."""
     preset = dict(_WORLDCLONER[scale])
     sizes, seeds = preset.pop("sizes"), preset.pop("seeds")
     budgets = preset.pop("budgets")  # novelty -> (steps before, steps after the injection)
-    ppo_kwargs, own_kwargs = preset.pop("agent_kwargs"), {"dreamerv2": preset.pop("dreamer_kwargs")}
+    dreamer, dreamer_kwargs = preset.pop("dreamer"), preset.pop("dreamer_kwargs")
+    dreamer_seeds, dreamer_pre = preset.pop("dreamer_seeds", seeds), preset.pop("dreamer_pre_steps", {})
+    dreamer_post = preset.pop("dreamer_post_steps", {})
+    ppo_kwargs = preset.pop("agent_kwargs")
 
-    def agents(novelty):
+    def runs(novelty):
         ablation = scale == "small" and novelty == IMAGINATION_ABLATION[1]
-        return WORLDCLONER_AGENTS + ((IMAGINATION_ABLATION[0],) if ablation else ())
+        for agent in WORLDCLONER_AGENTS + ((IMAGINATION_ABLATION[0],) if ablation else ()):
+            yield from ((agent, seed, *budgets[novelty], ppo_kwargs) for seed in seeds)
+        yield from ((dreamer, seed, dreamer_pre.get(novelty, budgets[novelty][0]),
+                     dreamer_post.get(novelty, budgets[novelty][1]), dreamer_kwargs) for seed in dreamer_seeds)
 
     return [RunSpec(experiment="worldcloner", novelty=novelty, size=size, agent=agent, seed=seed, scale=scale,
-                    pre_steps=budgets[novelty][0], post_steps=budgets[novelty][1],
-                    agent_kwargs=own_kwargs.get(agent, ppo_kwargs), **preset)
-            for novelty, size in sizes.items() for agent in agents(novelty) for seed in seeds]
+                    pre_steps=pre, post_steps=post, agent_kwargs=kwargs, **preset)
+            for novelty, size in sizes.items() for agent, seed, pre, post, kwargs in runs(novelty)]
 
 
 # Chapter 4: the eleven agents (PPO and ten exploration methods) through five novelties. ``paper`` is the appendix
