@@ -3,9 +3,8 @@
     PYTHONPATH=$PWD python data/pilots/cbwm-scenes/analyse.py
 
 Writes ``table.csv`` (one row per run: the bar, when the last-``WINDOW`` mean reached it, where the run stopped,
-its CPU cost per 10k env steps, and beside it the env steps ``cbwm.SCALES["small"]`` gives the online
-phase that plays the task) and
-``curves.png`` (each task's runs against env steps, with the bar and that budget).
+its CPU cost per 10k env steps, and beside it the env steps ``cbwm.SCALES["small"]`` gives the online phase
+that plays the task) and ``curves.png`` (each task's runs against env steps, with the bar and that budget).
 """
 from __future__ import annotations
 
