@@ -10,7 +10,7 @@ worker, as in a serial run. Two kinds of file share a group because they would i
 
 The longest groups are scheduled first (``FIRST``, measured with ``--durations``: the notebooks about 1,100 s of
 a 3,000 s serial run, the smoke pipeline 520 s, Ray 430 s while its workers ran at Ray's nice 15: see
-``tests/test_ray_cluster.py::WORKER_NICENESS``; chapter 5's draft notebook on its smoke sweep about 500 s), so that none of them is the last to start; the
+``tests/test_ray_cluster.py::WORKER_NICENESS``; chapter 5's draft notebook on its smoke sweep about 200 s since its smoke trains at ratio 8, 500 s before), so that none of them is the last to start; the
 Makefile passes ``--no-loadscope-reorder`` so that xdist keeps this order. A serial run (no ``-n``) ignores the
 groups and runs in collection order.
 """

@@ -107,6 +107,7 @@ def test_pretraining_lowers_the_validation_loss_and_scores_every_concept(smoke_r
         assert curve["update"].iloc[0] == 0 and curve["update"].is_monotonic_increasing
         assert len(curve) == 1 + SMOKE.pretrain.epochs * SMOKE.pretrain.validations_per_epoch
         assert curve["loss"].iloc[-1] < curve["loss"].iloc[0], (variant, curve["loss"].tolist())
+        assert {"reward_pred_rewarded", "reward_true_rewarded", "reward_pred_unrewarded"} <= set(curve)
         assert ("concept" in curve) == (variant == "cbwm") and ("orth" in curve) == (variant in ("bwm-o", "cbwm"))
         accuracy = out / "seed0" / variant / "pretrain" / "concept_accuracy.csv"
         assert accuracy.exists() == (variant != "dreamerv3")
@@ -114,6 +115,30 @@ def test_pretraining_lowers_the_validation_loss_and_scores_every_concept(smoke_r
     assert table["concept"].tolist() == list(CONCEPT_NAMES)
     assert table["accuracy"].between(0, 1).all() and table["majority"].between(0.5, 1).all()
     assert (table["steps"] > 0).all()
+
+
+def test_validation_reports_the_reward_head_on_rewarded_and_other_steps_apart_from_the_loss():
+    spec = cbwm.phase_spec(SMOKE, "dreamerv3", 0, "SpatialSceneBlocked", "source")
+    agent, eval_env = cbwm.build_agent(spec, 0)
+    try:
+        data = cbwm.collect_dataset(DatasetConfig(tasks=2, expert_episodes=2, random_episodes=0, max_steps=30),
+                                    SMOKE.pairs, seed=0)
+        batch = cbwm._chunks(data, agent.config.seq_len, limit=4)[0]
+        reward = np.zeros_like(batch["reward"])
+        reward[0, 3], reward[1, 5] = 0.5, 0.9
+        batch = {**batch, "reward": reward}
+        out = cbwm.validate(agent, [batch])
+        losses = {k: v for k, v in out.items() if not k.startswith("reward_") and k != "loss"}
+        assert out["loss"] == pytest.approx(sum(losses.values()))      # the reward stats are not losses
+        assert out["reward_true_rewarded"] == pytest.approx(0.7)
+        # the zero-initialised reward head predicts 0 on every step before any update
+        assert out["reward_pred_rewarded"] == pytest.approx(0.0, abs=1e-6)
+        assert out["reward_pred_unrewarded"] == pytest.approx(0.0, abs=1e-6)
+        none = cbwm.validate(agent, [{**batch, "reward": np.zeros_like(reward)}])
+        assert np.isnan(none["reward_pred_rewarded"]) and np.isnan(none["reward_true_rewarded"])
+    finally:
+        agent.close()
+        eval_env.close()
 
 
 def test_the_checkpoint_round_trips(tmp_path):
@@ -191,7 +216,11 @@ def test_a_rerun_skips_finished_phases_and_redoes_only_a_missing_one(smoke_run):
     stamps = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
     again = []
     Protocol(SMOKE, out, log=again.append).run()
-    assert len(again) == len(lines) and all("skipped" in line for line in again)
+    finished = [line for line in lines if "pretrain epoch" not in line]       # not the progress lines
+    assert len(again) == len(finished) and all("skipped" in line for line in again)
+    progress = [line for line in lines if "seed 0 cbwm: pretrain epoch" in line]
+    assert len(progress) == 1 + SMOKE.pretrain.epochs * SMOKE.pretrain.validations_per_epoch
+    assert "reward head on rewarded steps" in progress[-1]
     assert {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()} == stamps
     # a phase without its manifest (killed before it finished) is played again, and only it
     target = out / "seed0" / "bwm" / SMOKE.pairs[0] / "return"

@@ -141,8 +141,10 @@ def test_the_dops_study_runs_the_three_replay_schemes_on_identical_tasks_at_ever
             assert tuple(s.agent for s in group) == DOPS_AGENTS, (scale, novelty, seed)
             others = [{k: v for k, v in s.as_dict().items() if k != "agent"} for s in group]
             assert all(o == others[0] for o in others)                          # nothing but the agent differs
-            assert all(s.agent_kwargs == {"preset": scale} for s in group)
+            assert group[0].agent_kwargs["preset"] == scale                       # the scale's Dreamer preset
         assert len({seed for _, seed in by_task}) >= (1 if scale == "smoke" else 5)
+    assert {s.agent_kwargs["train_ratio"] for s in sweep("dops", "smoke")} == {8.0}   # CI's plumbing, cheaper
+    assert all(set(s.agent_kwargs) == {"preset"} for scale in ("small", "paper") for s in sweep("dops", scale))
     # both directions of a physics novelty at smoke, the thesis's four RWRL and two NovGrid novelties at paper
     assert {"CartpoleBalancePoleLengthIncrease", "CartpoleBalancePoleLengthDecrease", "DoorKeyChange"} == {
         s.novelty for s in sweep("dops", "smoke")}

@@ -199,7 +199,7 @@ def test_a_resumed_dops_run_keeps_its_diagnostics_identical(tmp_path, monkeypatc
         windows.append(list(self.agent.diagnostics))
         return finish(self, table)
     monkeypatch.setattr(RunDreamer, "finish", capturing)
-    monkeypatch.setitem(DreamerAgent.__init__.__kwdefaults__, "diagnostics_every", 8)
+    monkeypatch.setitem(DreamerAgent.__init__.__kwdefaults__, "diagnostics_every", 4)
     spec = _study_spec()
     straight = runner.train(spec, progress=False)
     checkpoint = base.Checkpoint(tmp_path / "run.ckpt", 500)

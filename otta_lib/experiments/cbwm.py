@@ -700,7 +700,13 @@ def _chunks(steps: dict, length: int, limit: int | None = None) -> list[dict]:
 def validate(agent, val_batches: list[dict]) -> dict[str, float]:
     """The world model's validation loss on ``val_batches`` (no update): the prediction loss (decoder + reward +
     continue + KL, as in training) plus the variant's bottleneck losses, each part also on its own. The latent is
-    the bottleneck's without training-time interventions; the posterior is sampled with a fixed seed."""
+    the bottleneck's without training-time interventions; the posterior is sampled with a fixed seed.
+
+    Beside the losses (which sum to ``loss``) it reports what the reward head predicts: its mean prediction on
+    the rewarded steps (``reward_pred_rewarded``, beside their mean true reward, ``reward_true_rewarded``) and
+    on the others (``reward_pred_unrewarded``), NaN where the split has none. Rewarded steps are about 1% of
+    a scene dataset, so a head predicting 0 everywhere scores a low reward loss: an actor that learns in M0's
+    imagination needs the head to see the goals."""
     import torch
     import torch.nn.functional as F
 
@@ -711,6 +717,8 @@ def validate(agent, val_batches: list[dict]) -> dict[str, float]:
     c, wm = agent.config, agent.wm
     bottleneck = wm.bottleneck
     sums, count = {}, 0
+    predicted = {True: [], False: []}
+    rewarded_true = []
     with torch.no_grad():
         for batch in val_batches:
             obs = agent._obs_tensor(batch["obs"])
@@ -719,8 +727,14 @@ def validate(agent, val_batches: list[dict]) -> dict[str, float]:
             feat = torch.cat([h, z], -1)
             latent, _ = bottleneck(feat, IMAGINE)
             cont = 1.0 - torch.from_numpy(batch["is_terminal"]).float()
+            reward = torch.from_numpy(batch["reward"])
+            reward_nll, reward_mean = wm.reward.nll_and_mean(latent, reward)
+            hit = reward > 0
+            predicted[True].append(reward_mean[hit].numpy())
+            predicted[False].append(reward_mean[~hit].numpy())
+            rewarded_true.append(reward[hit].numpy())
             parts = {"decoder": wm.decoder_loss(latent, obs),
-                     "reward": wm.reward.nll_and_mean(latent, torch.from_numpy(batch["reward"]))[0],
+                     "reward": reward_nll,
                      "continue": c.cont_scale * F.binary_cross_entropy_with_logits(
                          wm.cont(latent).squeeze(-1), cont, reduction="none"),
                      "kl": kl_loss(post, prior, c.kl_dyn, c.kl_rep, c.free_bits, c.free_bits_mode)[0]}
@@ -740,6 +754,13 @@ def validate(agent, val_batches: list[dict]) -> dict[str, float]:
             count += n
     out = {name: value / count for name, value in sums.items()}
     out["loss"] = sum(out.values())
+
+    def mean(arrays):
+        values = np.concatenate(arrays)
+        return float(values.mean()) if len(values) else float("nan")
+
+    out.update(reward_pred_rewarded=mean(predicted[True]), reward_true_rewarded=mean(rewarded_true),
+               reward_pred_unrewarded=mean(predicted[False]))
     return out
 
 
@@ -769,10 +790,11 @@ def concept_accuracy(agent, steps: dict, names, seq_len: int) -> list[dict]:
              "positives": int(positives[i]), "steps": n} for i, name in enumerate(names)]
 
 
-def pretrain(agent, data: dict, config: PretrainConfig, seed: int) -> list[dict]:
+def pretrain(agent, data: dict, config: PretrainConfig, seed: int, report=None) -> list[dict]:
     """Offline pre-training of ``agent``'s world model on ``data``'s train split (module docstring); returns the
-    curve, one row per validation (``epoch`` as a fraction, ``update``, the validation losses) plus the mean
-    training loss since the previous row (``train_loss``)."""
+    curve, one row per validation (``epoch`` as a fraction, ``update``, :func:`validate`'s values) plus the mean
+    training loss since the previous row (``train_loss``). ``report``, if given, is called with each row as it is
+    made (a long pre-training's progress)."""
     c = agent.config
     train, val = split(data, "train"), split(data, "val")
     if len(train["reward"]) < c.seq_len:
@@ -784,6 +806,8 @@ def pretrain(agent, data: dict, config: PretrainConfig, seed: int) -> list[dict]
     per_epoch = max(1, -(-n_train // (c.batch_size * c.seq_len)))    # batches to replay the split once
     checks = set(np.linspace(0, per_epoch, config.validations_per_epoch + 1).round().astype(int)[1:])
     curve = [{"epoch": 0.0, "update": 0, "train_loss": float("nan"), **validate(agent, val_batches)}]
+    report = report or (lambda row: None)
+    report(curve[0])
     losses = []
     for epoch in range(config.epochs):
         for step in range(1, per_epoch + 1):
@@ -793,6 +817,7 @@ def pretrain(agent, data: dict, config: PretrainConfig, seed: int) -> list[dict]
             if step in checks:
                 curve.append({"epoch": epoch + step / per_epoch, "update": agent.wm_updates,
                               "train_loss": float(np.mean(losses)), **validate(agent, val_batches)})
+                report(curve[-1])
                 losses = []
     return curve
 
@@ -905,7 +930,10 @@ class Protocol:
         spec = phase_spec(self.config, variant, seed, self.config.pairs[0], "source")
         agent, eval_env = build_agent(spec, 0)
         try:
-            curve = pretrain(agent, data, self.config.pretrain, seed)
+            curve = pretrain(agent, data, self.config.pretrain, seed, report=lambda row: self.log(
+                f"seed {seed} {variant}: pretrain epoch {row['epoch']:.2f}, update {row['update']}, val loss "
+                f"{row['loss']:.1f}, reward head on rewarded steps {row['reward_pred_rewarded']:.3f} (true "
+                f"{row['reward_true_rewarded']:.3f}), elsewhere {row['reward_pred_unrewarded']:.3f}"))
             directory.mkdir(parents=True, exist_ok=True)
             _write_csv(directory / "curve.csv", pd.DataFrame(curve))
             files = ["model.pt", "curve.csv", "embeddings.npz"]

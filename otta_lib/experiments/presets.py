@@ -172,12 +172,16 @@ def exploration_sweep(scale: str) -> list[RunSpec]:
 # nothing. ``smoke`` runs both kinds (CI plumbing); ``paper`` is the thesis's tasks and adaptation budgets (100k RWRL,
 # 200k NovGrid), its source phase "until convergence, which required no more than 2 million environment steps in
 # the RWRL experiments and no more than 5 million in the NovGrid experiments" made those fixed budgets, and one
-# env (the thesis does not say how many; Algorithm 5.1 collects from one).
+# env (the thesis does not say how many; Algorithm 5.1 collects from one). ``smoke`` trains at ratio 8, not the
+# Dreamer smoke preset's 32: its nine runs are CI's plumbing check (the draft notebook's fixture, the resume
+# tests), and at 32 they were its longest fixture (500 of 1,283 s on 2 workers); a dm_control episode is 1,000
+# steps whatever the preset, so the cartpole budgets cannot shrink instead.
 _DOPS = {
     "smoke": dict(tasks={"DoorKeyChange": ("TwoKeyDoorKey", 6, 768, 768),
                          "CartpoleBalancePoleLengthIncrease": (None, None, 2000, 2000),
                          "CartpoleBalancePoleLengthDecrease": (None, None, 2000, 2000)},
-                  n_envs=2, eval_every=0, eval_episodes=1, max_episode_steps=None, seeds=(0,)),
+                  n_envs=2, eval_every=0, eval_episodes=1, max_episode_steps=None, seeds=(0,),
+                  agent_kwargs={"train_ratio": 8.0}),
     "small": dict(tasks={"DoorKeyChange": ("TwoKeyDoorKey", 6, 200_000, 200_000)},
                   n_envs=3, eval_every=25_000, eval_episodes=5, max_episode_steps=None, seeds=(0, 1, 2, 3, 4)),
     "paper": dict(tasks={"WalkerThighDecrease": (None, None, 2_000_000, 100_000),
@@ -195,8 +199,9 @@ def dops_sweep(scale: str) -> list[RunSpec]:
     """Chapter 5's study, seed-major: the three replay schemes of :data:`DOPS_AGENTS` on every task of the scale."""
     preset = dict(_DOPS[scale])
     tasks, seeds = preset.pop("tasks"), preset.pop("seeds")
+    agent_kwargs = {"preset": scale, **preset.pop("agent_kwargs", {})}
     return [RunSpec(experiment="dops", novelty=novelty, env=env, size=size, agent=agent, seed=seed, scale=scale,
-                    pre_steps=pre, post_steps=post, agent_kwargs={"preset": scale}, **preset)
+                    pre_steps=pre, post_steps=post, agent_kwargs=agent_kwargs, **preset)
             for seed in seeds for novelty, (env, size, pre, post) in tasks.items() for agent in DOPS_AGENTS]
 
 
