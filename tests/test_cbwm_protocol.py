@@ -5,6 +5,7 @@ writes every phase's files, a rerun skips finished phases, and bad input is a cl
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 
@@ -141,6 +142,34 @@ def test_validation_reports_the_reward_head_on_rewarded_and_other_steps_apart_fr
         eval_env.close()
 
 
+@pytest.mark.parametrize("actor_critic", [True, False])
+def test_pretraining_trains_the_actor_critic_in_imagination_or_the_world_model_alone(actor_critic, tmp_path):
+    spec = cbwm.phase_spec(SMOKE, "dreamerv3", 0, "SpatialSceneBlocked", "source")
+    agent, eval_env = cbwm.build_agent(spec, 0)
+    try:
+        data = cbwm.collect_dataset(DatasetConfig(tasks=2, expert_episodes=3, random_episodes=3, max_steps=30),
+                                    SMOKE.pairs, seed=0)
+        before = {name: [p.detach().clone() for p in getattr(agent, name).parameters()]
+                  for name in ("wm", "actor", "critic")}
+        config = cbwm.PretrainConfig(epochs=2, pad=2, validations_per_epoch=1, actor_critic=actor_critic)
+        curve = cbwm.pretrain(agent, data, config, seed=0)
+        changed = {name: any(not torch.equal(a, b) for a, b in zip(params, getattr(agent, name).parameters()))
+                   for name, params in before.items()}
+        assert changed == {"wm": True, "actor": actor_critic, "critic": actor_critic}
+        assert agent.policy_updates == (agent.wm_updates if actor_critic else 0) and agent.wm_updates > 0
+        rows = pd.DataFrame(curve[1:])
+        assert rows["policy_entropy"].notna().all() == actor_critic and rows["policy_entropy"].isna().all() != actor_critic
+        assert np.isnan(curve[0]["policy_entropy"])                       # nothing trained before the first update
+    finally:
+        agent.close()
+        eval_env.close()
+    loads = Protocol(dataclasses.replace(SMOKE, pretrain=config), tmp_path, log=None).parts_loaded
+    assert loads("source") == (cbwm._NETS if actor_critic else ("wm",))
+    assert loads("adapt") == loads("return") == cbwm._NETS
+    with pytest.raises(ValueError, match=r"unknown online phase 'pretrain'"):
+        loads("pretrain")
+
+
 def test_the_checkpoint_round_trips(tmp_path):
     spec = cbwm.phase_spec(SMOKE, "cbwm", 0, "SpatialSceneBlocked", "source")
     first, eval_env = cbwm.build_agent(spec, 0)
@@ -189,6 +218,7 @@ def test_each_variant_runs_the_whole_smoke_protocol_and_writes_every_phase(smoke
                                                       "manifest.json"}, phase
         manifest = json.loads((folder / "manifest.json").read_text())
         assert manifest["status"] == "finished" and manifest["env_steps"] >= SMOKE.online.steps[phase]
+        assert manifest["loaded"] == ["wm", "actor", "critic", "slow_critic"]      # all of M0, M1, M2
         assert manifest["world_model_updates"] > 0
         table = pd.read_parquet(folder / "episodes.parquet")
         assert len(table) and set(table["phase"]) == {"post" if phase == "adapt" else "pre"}
@@ -253,6 +283,7 @@ def test_a_rerun_skips_finished_phases_and_redoes_only_a_missing_one(smoke_run):
     (lambda: SceneTask("DoorKey"), r"SceneTask.scene = 'DoorKey' is not a chapter-7 scene .*allowed: \['ObjectScene'"),
     (lambda: ProtocolConfig("paper-ish"), r"unknown scale 'paper-ish'; allowed: \['smoke', 'small', 'paper'\]"),
     (lambda: cbwm.PretrainConfig(pad=3), r"PretrainConfig.pad = 3; allowed: 0 \(no augmentation\), 2 or 4"),
+    (lambda: cbwm.PretrainConfig(actor_critic="yes"), r"PretrainConfig.actor_critic = 'yes'; allowed: True or False"),
     (lambda: cbwm.OnlineConfig(steps={"source": 10, "adapt": 10}), r"needs exactly the phases \['source', 'adapt'"),
     (lambda: ProtocolConfig("smoke", agent_kwargs={"observation": "vector"}), r"chapter 7 learns from pixels"),
 ])

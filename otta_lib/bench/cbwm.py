@@ -16,8 +16,9 @@ Ratios to ``dreamerv3`` are of the medians over rounds, measured in the same pro
 (decoder, reward, continue, actor, critic) from the RSSM's feat to (k + 1)·m. The JSON has the parameters per
 module and variant.
 
-Pre-training throughput: the protocol's own :func:`~otta_lib.experiments.cbwm.pretrain` (random shifts,
-world-model steps, its validations included) for one epoch on a reduced dataset from
+Pre-training throughput: the protocol's own :func:`~otta_lib.experiments.cbwm.pretrain` (random shifts, the
+scale's pre-training updates -- world model and actor-critic, or the world model alone without
+``PretrainConfig.actor_critic`` -- its validations included) for one epoch on a reduced dataset from
 :func:`~otta_lib.experiments.cbwm.collect_dataset` (its size in the JSON), ``repeats`` times alternating
 ``dreamerv3`` and ``cbwm`` on the agents above; samples are replayed frames (world-model updates × batch ×
 sequence length), per CPU-second and per wall-second.
@@ -150,7 +151,7 @@ def main(out: str = "data/bench/cbwm.json", scale: str = "small", updates: int =
         "world_model_timing": "agent.world_model_step(batch) alone; the replay draw is outside the timing",
         "pretrain_dataset": {**dataclasses.asdict(d), "steps": int(len(data["reward"])), "train_steps": train_steps,
                              "epochs_per_repeat": 1, "pad": pre.pad,
-                             "validations_per_epoch": pre.validations_per_epoch,
+                             "validations_per_epoch": pre.validations_per_epoch, "actor_critic": pre.actor_critic,
                              "note": "the protocol's pretrain() timed whole, its validations included"},
         "machine": {"python": platform.python_version(), "torch": torch.__version__,
                     "processor": platform.processor() or platform.machine()},

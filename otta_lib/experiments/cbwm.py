@@ -14,14 +14,18 @@ terminal flags and the 42 concept labels; episodes are split 95/5 into train and
 as ``seed{S}/dataset.npz`` (compressed) with ``dataset.json``.
 
 **Pre-training** (:func:`pretrain`): the world model with its bottleneck -- encoder, RSSM, bottleneck, decoder,
-reward and continue heads, on the agent's own loss (``DreamerAgent.world_model_step``) -- for ``epochs`` passes
+reward and continue heads, on the agent's own loss (``DreamerAgent.world_model_step``), and with it the actor
+and critic in the world model's imagination (``DreamerAgent.offline_update``) -- for ``epochs`` passes
 over the train split, on sequences shifted at random (:func:`random_shift`: reflection padding by ``pad`` pixels,
 then a random crop back to the image size, as the thesis's augmentation; one shift per sequence, so its frames
 stay consistent with each other). The validation split is scored ``validations_per_epoch`` times per epoch (and
-once before the first update): its loss, and each concept's accuracy (Fig. 7.3's data). Only the world model is
-pre-trained: the actor and critic start fresh online (the appendix's partial model transfer: an actor and critic
-fitted offline would bootstrap from a world model trained on other tasks). The pre-trained model M0 is a
-checkpoint the later phases start from, stored once per seed and variant.
+once before the first update): its loss, what its reward head predicts on the rewarded steps, and each concept's
+accuracy (Fig. 7.3's data). The actor-critic is pre-trained with the world model, as the thesis's is ("the
+actor-critic is also pre-trained in this phase"): with the world model alone (``PretrainConfig.actor_critic =
+False``, the appendix's partial model transfer) the source phase's fresh critic values every state of a random
+policy near 0, as the appendix's theorem predicts, and a pilot's source phase never saw a reward
+(``data/pilots/cbwm-pretrain``). The pre-trained model M0 is a checkpoint the later phases start from, stored
+once per seed and variant.
 
 **Online phases** (:func:`run_online_phase`), each a fresh :class:`~otta_lib.agents.dreamer.agent.DreamerAgent`
 whose networks are loaded from the phase it follows (its replay, optimiser moments and env are new):
@@ -29,8 +33,9 @@ whose networks are loaded from the phase it follows (its replay, optimiser momen
 ============  =======================  ======  ===================================================================
 phase         model                    task    starts from
 ============  =======================  ======  ===================================================================
-``source``    M0 → M1                  T1      M0's world model (actor and critic fresh); one per source scene,
-                                               shared by every pair on that scene
+``source``    M0 → M1                  T1      M0 (every network; its world model only, the actor and critic
+                                               fresh, without ``actor_critic``); one per source scene, shared by
+                                               every pair on that scene
 ``adapt``     M1 → M2                  T2      M1 (every network)
 ``return``    M2 → M1′                 T1      M2 (every network)
 ============  =======================  ======  ===================================================================
@@ -201,14 +206,20 @@ class PretrainConfig:
     """Offline pre-training: ``epochs`` passes over the train split (an epoch replays as many steps as the split
     holds, in sequences of the agent's ``seq_len``, batches of its ``batch_size``), random shift by ``pad``
     pixels (2 or 4; 0 turns it off), ``validations_per_epoch`` scorings of the validation split, and a probe set
-    of ``probe_sequences`` validation sequences for the concept snapshots."""
+    of ``probe_sequences`` validation sequences for the concept snapshots. With ``actor_critic`` (the thesis's
+    "the actor-critic is also pre-trained in this phase") every update also trains the actor and critic in
+    imagination from the batch's posterior states, and the source phase starts from all of M0; without it only
+    the world model is pre-trained and transferred (the appendix's partial model transfer)."""
 
     epochs: int = 1
     pad: int = 2
     validations_per_epoch: int = 4
     probe_sequences: int = 4
+    actor_critic: bool = True
 
     def __post_init__(self):
+        if not isinstance(self.actor_critic, bool):
+            raise ValueError(f"PretrainConfig.actor_critic = {self.actor_critic!r}; allowed: True or False")
         _nonneg_int("PretrainConfig.epochs", self.epochs, minimum=1)
         if self.pad not in (0, 2, 4):
             raise ValueError(f"PretrainConfig.pad = {self.pad!r}; allowed: 0 (no augmentation), 2 or 4 pixels")
@@ -792,9 +803,11 @@ def concept_accuracy(agent, steps: dict, names, seq_len: int) -> list[dict]:
 
 def pretrain(agent, data: dict, config: PretrainConfig, seed: int, report=None) -> list[dict]:
     """Offline pre-training of ``agent``'s world model on ``data``'s train split (module docstring); returns the
-    curve, one row per validation (``epoch`` as a fraction, ``update``, :func:`validate`'s values) plus the mean
-    training loss since the previous row (``train_loss``). ``report``, if given, is called with each row as it is
-    made (a long pre-training's progress)."""
+    curve, one row per validation (``epoch`` as a fraction, ``update``, :func:`validate`'s values) plus, since
+    the previous row, the mean training loss (``train_loss``) and, where the actor-critic is pre-trained, the
+    policy's mean entropy and the critic's largest value on an imagined state (``policy_entropy``,
+    ``critic_value_max``; NaN otherwise). ``report``, if given, is called with each row as it is made (a long
+    pre-training's progress)."""
     c = agent.config
     train, val = split(data, "train"), split(data, "val")
     if len(train["reward"]) < c.seq_len:
@@ -805,20 +818,29 @@ def pretrain(agent, data: dict, config: PretrainConfig, seed: int, report=None) 
     n_train = len(train["reward"])
     per_epoch = max(1, -(-n_train // (c.batch_size * c.seq_len)))    # batches to replay the split once
     checks = set(np.linspace(0, per_epoch, config.validations_per_epoch + 1).round().astype(int)[1:])
-    curve = [{"epoch": 0.0, "update": 0, "train_loss": float("nan"), **validate(agent, val_batches)}]
+    nan = float("nan")
+    curve = [{"epoch": 0.0, "update": 0, "train_loss": nan, "policy_entropy": nan, "critic_value_max": nan,
+              **validate(agent, val_batches)}]
     report = report or (lambda row: None)
     report(curve[0])
-    losses = []
+    losses, entropy, critic_max = [], [], []
+    update = agent.offline_update if config.actor_critic else agent.world_model_step
     for epoch in range(config.epochs):
         for step in range(1, per_epoch + 1):
             starts = rng.integers(0, n_train - c.seq_len + 1, size=c.batch_size)
-            agent.world_model_step(_batch(train, starts, c.seq_len, rng, config.pad))
+            update(_batch(train, starts, c.seq_len, rng, config.pad))
             losses.append(agent.last_metrics["wm_loss"])
+            if config.actor_critic:
+                entropy.append(agent.last_metrics["policy_entropy"])
+                critic_max.append(agent.last_metrics["critic_value_max"])
             if step in checks:
                 curve.append({"epoch": epoch + step / per_epoch, "update": agent.wm_updates,
-                              "train_loss": float(np.mean(losses)), **validate(agent, val_batches)})
+                              "train_loss": float(np.mean(losses)),
+                              "policy_entropy": float(np.mean(entropy)) if entropy else nan,
+                              "critic_value_max": float(np.max(critic_max)) if critic_max else nan,
+                              **validate(agent, val_batches)})
                 report(curve[-1])
-                losses = []
+                losses, entropy, critic_max = [], [], []
     return curve
 
 
@@ -933,7 +955,8 @@ class Protocol:
             curve = pretrain(agent, data, self.config.pretrain, seed, report=lambda row: self.log(
                 f"seed {seed} {variant}: pretrain epoch {row['epoch']:.2f}, update {row['update']}, val loss "
                 f"{row['loss']:.1f}, reward head on rewarded steps {row['reward_pred_rewarded']:.3f} (true "
-                f"{row['reward_true_rewarded']:.3f}), elsewhere {row['reward_pred_unrewarded']:.3f}"))
+                f"{row['reward_true_rewarded']:.3f}), elsewhere {row['reward_pred_unrewarded']:.3f}; policy "
+                f"entropy {row['policy_entropy']:.3f}, critic's largest imagined value {row['critic_value_max']:.3f}"))
             directory.mkdir(parents=True, exist_ok=True)
             _write_csv(directory / "curve.csv", pd.DataFrame(curve))
             files = ["model.pt", "curve.csv", "embeddings.npz"]
@@ -967,7 +990,7 @@ class Protocol:
         spec = phase_spec(self.config, variant, seed, novelty, phase)
         probe = probe_set(data, self.config.pretrain, spec.agent_config().dreamer.seq_len)
         result = run_online_phase(spec, phase, parent / "model.pt", directory, probe,
-                                  run_id=f"{_scene_of(novelty) if phase == 'source' else novelty}-{phase}-"
+                                  parts=self.parts_loaded(phase), run_id=f"{_scene_of(novelty) if phase == 'source' else novelty}-{phase}-"
                                          f"{variant}-seed{seed}")
         self._finish(directory, phase, {
             "phase": phase, "seed": seed, "variant": variant, "novelty": novelty,
@@ -976,6 +999,13 @@ class Protocol:
             "wall_s": time.perf_counter() - start, **result})
         self.log(f"seed {seed} {variant} {novelty}: {phase} on {'T2' if PHASE_TASK[phase] else 'T1'}, "
                  f"{result['env_steps']} steps, {result['episodes']} episodes ({time.perf_counter() - start:.1f} s)")
+
+    def parts_loaded(self, phase: str) -> tuple:
+        """The networks an online ``phase`` loads from the phase it follows: every one, except that the source
+        phase takes M0's world model only when the actor-critic was not pre-trained."""
+        if phase not in ONLINE_PHASES:
+            raise ValueError(f"unknown online phase {phase!r}; allowed: {list(ONLINE_PHASES)}")
+        return ("wm",) if phase == "source" and not self.config.pretrain.actor_critic else _NETS
 
     def run(self, variants=None, seeds=None) -> None:
         import torch
@@ -1003,10 +1033,11 @@ def _write_csv(path: Path, table) -> None:
     os.replace(tmp, path)
 
 
-def run_online_phase(spec, phase: str, parent_model, directory, probe: dict, run_id: str) -> dict:
-    """Train a fresh agent of ``spec`` on the phase's task from ``parent_model`` (M0's world model for
-    ``source``, every network otherwise) for the phase's steps; write ``episodes.parquet``, ``model.pt`` and
-    ``embeddings.npz`` into ``directory``; return counts for the manifest."""
+def run_online_phase(spec, phase: str, parent_model, directory, probe: dict, run_id: str,
+                     parts: tuple = _NETS) -> dict:
+    """Train a fresh agent of ``spec`` on the phase's task from the networks ``parts`` of ``parent_model``
+    (:meth:`Protocol.parts_loaded`) for the phase's steps; write ``episodes.parquet``, ``model.pt`` and
+    ``embeddings.npz`` into ``directory``; return counts for the manifest (with ``loaded``, the parts)."""
     from otta_lib.agents.cbwm.probe import concept_snapshot
     from otta_lib.agents.dreamer.family import with_diagnostics
     from otta_lib.experiments import storage
@@ -1019,7 +1050,7 @@ def run_online_phase(spec, phase: str, parent_model, directory, probe: dict, run
     agent, eval_env = build_agent(spec, PHASE_TASK[phase], seed=spec.seed + 1000 * (1 + ONLINE_PHASES.index(phase)))
     recorder = EpisodeRecorder(spec, agent, eval_env, progress=False)
     try:
-        load_model(agent, parent_model, ("wm",) if phase == "source" else _NETS)
+        load_model(agent, parent_model, parts)
         if phase == "return":
             # M2 on T1 before any update there: what it kept of T1, the M1′ row's old-solution reading. (The adapt
             # phase's env is T2 from its first episode, so the recorder evaluates M1 there as at any injection.)
@@ -1036,7 +1067,7 @@ def run_online_phase(spec, phase: str, parent_model, directory, probe: dict, run
         _write_npz(directory / "embeddings.npz", concept_snapshot(agent, probe))
         return {"env_steps": agent.env_steps, "world_model_updates": agent.wm_updates,
                 "policy_updates": agent.policy_updates, "episodes": int((~table["eval"]).sum()),
-                "files": ["episodes.parquet", "model.pt", "embeddings.npz"]}
+                "loaded": list(parts), "files": ["episodes.parquet", "model.pt", "embeddings.npz"]}
     finally:
         recorder.close()
         agent.close()
@@ -1046,7 +1077,7 @@ def run_online_phase(spec, phase: str, parent_model, directory, probe: dict, run
 def projected_core_hours(config: ProtocolConfig, update_s: float, frames_per_s: float = 200.0,
                          step_s: float = 0.004) -> float:
     """Core-hours of the whole protocol, from the time of one world-model + actor-critic update (``update_s``;
-    a pre-training update is counted as half of one, being the world model alone), dataset collection at
+    a pre-training update is one too, or half of one where it trains the world model alone), dataset collection at
     ``frames_per_s`` and ``step_s`` per env step of acting (encoder + RSSM + actor, and the env)."""
     from otta_lib.agents.dreamer.config import DreamerConfig
 
@@ -1061,7 +1092,9 @@ def projected_core_hours(config: ProtocolConfig, update_s: float, frames_per_s: 
     online_steps = scenes * config.online.steps["source"] + len(config.pairs) * (
         config.online.steps["adapt"] + config.online.steps["return"])
     online_updates = online_steps * dreamer.updates_per_env_step()
-    per_seed_variant = 0.5 * pretrain_updates * update_s + online_updates * update_s + online_steps * step_s
+    pretrain_share = 1.0 if config.pretrain.actor_critic else 0.5
+    per_seed_variant = (pretrain_share * pretrain_updates * update_s + online_updates * update_s
+                        + online_steps * step_s)
     total = len(config.seeds) * (frames / frames_per_s + len(config.variants) * per_seed_variant)
     return total / 3600.0
 

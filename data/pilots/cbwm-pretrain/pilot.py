@@ -1,5 +1,6 @@
-"""Chapter 7's pre-training pilot (issue 37): how many world-model updates M0 needs, and whether the source
-phase learns T1 from a converged M0.
+"""Chapter 7's pre-training pilot (issue 37): how many updates M0 needs, whether its reward head sees the goals,
+and whether the source phase learns T1 from it -- with the world model alone pre-trained, and with the actor-critic
+pre-trained beside it (the thesis's "the actor-critic is also pre-trained in this phase").
 
 The protocol pilot (``data/pilots/cbwm-protocol``) stopped pre-training after small's 3 epochs (123 updates) with
 the validation loss still falling steeply, and then no online phase saw a reward. This pilot runs the same
@@ -7,7 +8,8 @@ dataset (small's, seed 0) through 60 epochs of pre-training, validated once per 
 validation loss flattens and whether the reward head learns to predict the rewarded steps), then small's source
 phase on T1 (SpatialScene, 10k env steps) from that M0. Run from the repository root::
 
-    PYTHONPATH=$PWD python data/pilots/cbwm-pretrain/pilot.py
+    PYTHONPATH=$PWD python data/pilots/cbwm-pretrain/pilot.py world-model        # into runs/
+    PYTHONPATH=$PWD python data/pilots/cbwm-pretrain/pilot.py actor-critic       # into runs-actor-critic/
 
 It resumes: a finished phase (its manifest) is skipped. ``pilot.log`` is the log.
 """
@@ -25,24 +27,28 @@ from otta_lib.experiments import cbwm
 HERE = Path(__file__).resolve().parent
 EPOCHS = 60
 VARIANT, SEED = "dreamerv3", 0
+#: what is pre-trained -> (the run folder, PretrainConfig.actor_critic)
+ARMS = {"world-model": ("runs", False), "actor-critic": ("runs-actor-critic", True)}
 
 
-def config() -> cbwm.ProtocolConfig:
-    """small's protocol with 60 epochs of pre-training, validated once per epoch."""
+def config(arm: str) -> cbwm.ProtocolConfig:
+    """small's protocol with 60 epochs of pre-training, validated once per epoch, of the ``arm``'s networks."""
     small = cbwm.protocol("small")
-    return dataclasses.replace(small, pretrain=dataclasses.replace(small.pretrain, epochs=EPOCHS,
-                                                                   validations_per_epoch=1))
+    return dataclasses.replace(small, pretrain=dataclasses.replace(
+        small.pretrain, epochs=EPOCHS, validations_per_epoch=1, actor_critic=ARMS[arm][1]))
 
 
-def main() -> int:
+def main(arm: str) -> int:
+    if arm not in ARMS:
+        raise SystemExit(f"unknown arm {arm!r}; allowed: {list(ARMS)}")
     torch.set_num_threads(1)
     log_file = (HERE / "pilot.log").open("a")
 
     def log(line):
-        print(line, file=log_file, flush=True)
+        print(f"[{arm}] {line}", file=log_file, flush=True)
         print(line, flush=True)
 
-    protocol = cbwm.Protocol(config(), HERE / "runs", log=log)
+    protocol = cbwm.Protocol(config(arm), HERE / ARMS[arm][0], log=log)
     data = protocol.dataset(SEED)
     protocol.pretrain(SEED, VARIANT, data)
     protocol.online(SEED, VARIANT, protocol.config.pairs[0], "source", data)
@@ -50,4 +56,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(sys.argv[1] if len(sys.argv) > 1 else "actor-critic"))

@@ -541,6 +541,15 @@ class DreamerAgent:
         n = c.batch_size * c.seq_len
         return h.detach().reshape(n, -1), z.detach().reshape(n, -1), cont.reshape(n), feedback
 
+    def offline_update(self, batch: dict) -> None:
+        """One full update on a ``batch`` that this agent's replay did not draw (the replay's ``sample`` layout):
+        :meth:`world_model_step`, then one actor and one critic step imagining from every posterior state of the
+        batch, as a run's update makes them. Chapter 7's offline pre-training calls it: the thesis pre-trains the
+        actor-critic in the world model's imagination with the world model. The selector is not told (it drew
+        nothing)."""
+        h, z, cont, _ = self.world_model_step(batch)
+        self._behaviour_step(h, z, cont)
+
     def _behaviour_step(self, h, z, cont, source=None) -> tuple[np.ndarray, dict]:
         """Imagine from every replayed posterior state, split the batch, one actor and one critic step.
         Returns the mean weighted |λ-error| per start state, (B, T), and the split's own feedback (if any)."""
