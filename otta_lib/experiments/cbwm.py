@@ -60,8 +60,8 @@ Every phase writes its ``manifest.json`` last (``dataset.json`` for the dataset)
 configuration it was made from: a rerun skips a phase whose manifest holds the same hash, and refuses (naming
 both hashes) to overwrite one made from another configuration.
 
-**Scales** (:data:`SCALES`): ``smoke`` (seconds per variant), ``small`` (provisional, sized for this CPU and not
-yet run: see :data:`SMALL_NOTE`) and ``paper`` (the thesis: 90 tasks × 50 expert demonstrations, 5 epochs,
+**Scales** (:data:`SCALES`): ``smoke`` (seconds per variant), ``small`` (sized for this CPU; its pilots have not
+yet seen it learn: see :data:`SMALL_NOTE`) and ``paper`` (the thesis: 90 tasks × 50 expert demonstrations, 5 epochs,
 500k online steps, DreamerV3's ``m`` size whose MLPs are the thesis's 3 × 640).
 
 Run it with ``python -m otta_lib.experiments.cbwm --scale smoke --out DIR`` (see :func:`main`). Its multi-phase,
@@ -308,25 +308,30 @@ def check_pair(novelty: str) -> str:
     return novelty
 
 
-#: ``small``'s sizing, provisional until a pilot measures it (see :func:`projected_core_hours`).
+#: ``small``'s sizing and what its pilots found (see :func:`projected_core_hours`).
 SMALL_NOTE = (
-    "provisional, not yet run: 56x56 RGB views (the family's 8-px tiles of the 7x7 view; the thesis's 64x64 is "
+    "not yet learnt anything: 56x56 RGB views (the family's 8-px tiles of the 7x7 view; the thesis's 64x64 is "
     "not a multiple of the view), 30 pre-training tasks x (10 expert + 10 random) episodes of at most 64 steps "
-    "(about 23k frames), 3 epochs with 4-px shifts, DreamerV3 'small' (GRU 128, 8x8 latents, MLPs 1x128, CNN "
-    "depth 8; batch 16x32, train ratio 32) with CEM embeddings of 8, 3 seeds, 2 task pairs on one source scene "
-    "(SpatialSceneBlocked: surroundings / barrier; SpatialSceneCookies: target object), so 5 online phases of "
-    "10k env steps in 4 sub-envs (about 3.1k updates per seed and variant). Measured on this loaded 2-core "
-    "machine (load ~7): a world-model step 0.63-0.65 s and an actor-critic step 0.37-0.50 s at this size, "
-    "~1.1 s an update; projected_core_hours(SCALES['small'], 1.1) ~ 12 core-hours for the 4 variants x 3 "
-    "seeds (~5 at the ~0.45 s an unloaded core would give). Whether 10k steps lets a pixel Dreamer learn "
-    "these scenes is not known: a pilot decides the budgets before any small result is read.")
+    "(about 22k frames), 60 epochs (2,460 updates) with 4-px shifts, the actor-critic pre-trained with the world "
+    "model, DreamerV3 'small' (GRU 128, 8x8 latents, MLPs 1x128, CNN depth 8; batch 16x32, train ratio 32) with "
+    "CEM embeddings of 8, 3 seeds, 2 task pairs on one source scene (SpatialSceneBlocked: surroundings / "
+    "barrier; SpatialSceneCookies: target object), so 5 online phases of 10k env steps in 4 sub-envs (500 "
+    "updates each). Pilots (data/pilots/cbwm-protocol, cbwm-pretrain; seed 0, dreamerv3): after the 3 epochs "
+    "small first had, M0's reward head predicted 0.02 on rewarded validation steps (true 0.83), after 12 to 60 "
+    "epochs ~0.7; from a 60-epoch M0 the source phase saw no reward in 10k steps, whether only the world model "
+    "was transferred (critic ~0, policy uniform) or all of M0 (a near-deterministic policy that timed out in "
+    "every episode). Pre-training cost 0.46 s an update for the world model alone and 0.93 s with the "
+    "actor-critic, an online phase ~350-410 s, beside other jobs on this 2-core machine: "
+    "projected_core_hours(SCALES['small'], 0.93) ~ 19 core-hours, over the issue's ~12 (the reward head had "
+    "plateaued by epoch 12, so fewer epochs are the first saving). The sweep waits on a source phase that "
+    "learns T1.")
 
 SCALES: dict[str, ProtocolConfig] = {
     "smoke": ProtocolConfig("smoke"),
     "small": ProtocolConfig(
         "small", seeds=(0, 1, 2), pairs=("SpatialSceneBlocked", "SpatialSceneCookies"),
         dataset=DatasetConfig(tasks=30, expert_episodes=10, random_episodes=10, max_steps=64),
-        pretrain=PretrainConfig(epochs=3, pad=4, validations_per_epoch=4, probe_sequences=16),
+        pretrain=PretrainConfig(epochs=60, pad=4, validations_per_epoch=1, probe_sequences=16),
         online=OnlineConfig(steps={"source": 10_000, "adapt": 10_000, "return": 10_000}, n_envs=4,
                             eval_every=2_500, eval_episodes=5, max_episode_steps=None),
         agent_kwargs={"preset": "small", "cbwm_embed": 8}),
