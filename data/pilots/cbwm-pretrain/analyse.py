@@ -20,7 +20,9 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 from pilot import ARMS, EPOCHS, SEED, VARIANT  # noqa: E402
 
-LABELS = {"world-model": "world model only", "actor-critic": "world model + actor-critic"}
+LABELS = {"world-model": "world model only", "actor-critic": "world model + actor-critic",
+          "source-40k": "world model + actor-critic, 40k source steps"}
+SAME_M0 = {"source-40k"}    # its pretrain/ is a copy of the actor-critic arm's: one curve
 
 
 def run_dir(arm: str) -> Path:
@@ -30,6 +32,8 @@ def run_dir(arm: str) -> Path:
 def curves() -> pd.DataFrame:
     frames = []
     for arm in ARMS:
+        if arm in SAME_M0:
+            continue
         path = run_dir(arm) / "pretrain" / "curve.csv"
         if path.exists():
             frames.append(pd.read_csv(path).assign(arm=arm))
