@@ -733,8 +733,7 @@ def validate(agent, val_batches: list[dict]) -> dict[str, float]:
     c, wm = agent.config, agent.wm
     bottleneck = wm.bottleneck
     sums, count = {}, 0
-    predicted = {True: [], False: []}
-    rewarded_true = []
+    predictions, rewards = [], []
     with torch.no_grad():
         for batch in val_batches:
             obs = agent._obs_tensor(batch["obs"])
@@ -745,10 +744,8 @@ def validate(agent, val_batches: list[dict]) -> dict[str, float]:
             cont = 1.0 - torch.from_numpy(batch["is_terminal"]).float()
             reward = torch.from_numpy(batch["reward"])
             reward_nll, reward_mean = wm.reward.nll_and_mean(latent, reward)
-            hit = reward > 0
-            predicted[True].append(reward_mean[hit].numpy())
-            predicted[False].append(reward_mean[~hit].numpy())
-            rewarded_true.append(reward[hit].numpy())
+            predictions.append(reward_mean.numpy().ravel())
+            rewards.append(reward.numpy().ravel())
             parts = {"decoder": wm.decoder_loss(latent, obs),
                      "reward": reward_nll,
                      "continue": c.cont_scale * F.binary_cross_entropy_with_logits(
@@ -771,12 +768,14 @@ def validate(agent, val_batches: list[dict]) -> dict[str, float]:
     out = {name: value / count for name, value in sums.items()}
     out["loss"] = sum(out.values())
 
-    def mean(arrays):
-        values = np.concatenate(arrays)
+    predictions, rewards = np.concatenate(predictions), np.concatenate(rewards)
+    hit = rewards > 0
+
+    def mean(values):
         return float(values.mean()) if len(values) else float("nan")
 
-    out.update(reward_pred_rewarded=mean(predicted[True]), reward_true_rewarded=mean(rewarded_true),
-               reward_pred_unrewarded=mean(predicted[False]))
+    out.update(reward_pred_rewarded=mean(predictions[hit]), reward_true_rewarded=mean(rewards[hit]),
+               reward_pred_unrewarded=mean(predictions[~hit]))
     return out
 
 
@@ -994,8 +993,8 @@ class Protocol:
         start = time.perf_counter()
         spec = phase_spec(self.config, variant, seed, novelty, phase)
         probe = probe_set(data, self.config.pretrain, spec.agent_config().dreamer.seq_len)
-        result = run_online_phase(spec, phase, parent / "model.pt", directory, probe,
-                                  parts=self.parts_loaded(phase), run_id=f"{_scene_of(novelty) if phase == 'source' else novelty}-{phase}-"
+        result = run_online_phase(spec, phase, parent / "model.pt", directory, probe, parts=self.parts_loaded(phase),
+                                  run_id=f"{_scene_of(novelty) if phase == 'source' else novelty}-{phase}-"
                                          f"{variant}-seed{seed}")
         self._finish(directory, phase, {
             "phase": phase, "seed": seed, "variant": variant, "novelty": novelty,
