@@ -13,8 +13,8 @@ from minigrid.core.world_object import Ball, Box, Door, Goal, Key, Lava, Wall
 
 import otta_lib  # noqa: F401  (registers the ids)
 from otta_lib.novgrid import NOVELTIES, make_base_env, make_novgrid_env, registered_ids, symbolic_state
-from otta_lib.novgrid.concepts import (CONCEPT_NAMES, SCENE_CATEGORIES, SCENE_ENVS, SCENE_NOVELTIES, ConceptLabels,
-                                       concept_labels, concept_values)
+from otta_lib.novgrid.concepts import (CONCEPT_NAMES, SCENE_ACTIONS, SCENE_CATEGORIES, SCENE_ENVS, SCENE_NOVELTIES,
+                                       ConceptLabels, concept_labels, concept_values)
 
 
 def blank(size=8):
@@ -97,7 +97,7 @@ def test_labels_agree_with_the_symbolic_state_and_minigrids_view_along_random_ro
             front = state["front"]
             assert values["front_blocked"] == (front is not None and front["type"] not in ("goal", "lava")
                                                and not (front["type"] == "door" and front["state"] == 0))
-            _, _, term, trunc, _ = env.step(int(rng.integers(7)))
+            _, _, term, trunc, _ = env.step(int(rng.integers(env.action_space.n)))
             if term or trunc:
                 env.reset()
 
@@ -210,6 +210,34 @@ def test_the_basket_pays_only_for_the_target_and_the_target_changes_with_the_nov
     assert deliver("SpatialSceneCookies", Key("purple"), 1) > 0.9
 
 
+@pytest.mark.parametrize("scene", sorted(SCENE_ENVS))
+def test_a_scene_has_the_five_actions_its_task_needs_and_refuses_others(scene):
+    env = SCENE_ENVS[scene][0]()
+    env.reset(seed=0)
+    assert env.action_space == gym.spaces.Discrete(5)
+    assert [a.name for a in SCENE_ACTIONS] == ["left", "right", "forward", "pickup", "toggle"]
+    direction = env.agent_dir
+    env.step(SCENE_ACTIONS.index(Actions.right))   # index 1 is MiniGrid's right turn
+    assert env.agent_dir == (direction + 1) % 4
+    for bad in (5, 6, -1):   # MiniGrid's toggle and done, and a negative index
+        with pytest.raises(ValueError, match=r"0\.\.4 \(left, right, forward, pickup, toggle\), got"):
+            env.step(bad)
+
+
+def test_a_scene_never_drops_what_it_carries():
+    # MiniGrid's drop is not a scene action: no action sequence empties the agent's hands once it holds the target
+    env = make_novgrid_env("SpatialSceneBlocked", size=8, injection_episode=1)
+    env.reset(seed=0)
+    base = env.unwrapped
+    base.carrying = Ball("green")
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        _, _, terminated, truncated, _ = env.step(int(rng.integers(env.action_space.n)))
+        if terminated or truncated:
+            break
+        assert base.carrying is not None
+
+
 def test_the_covered_target_is_uncovered_by_toggling_its_box():
     env = make_novgrid_env("ObjectSceneStacked", size=8, injection_episode=0)
     env.reset(seed=0)
@@ -217,10 +245,10 @@ def test_the_covered_target_is_uncovered_by_toggling_its_box():
     x, y = base.target
     base.agent_pos, base.agent_dir = (x, y + 1), 3
     assert concept_values(env)["see_box_grey"] and not concept_values(env)["see_ball_red"]
-    env.step(Actions.toggle)
+    env.step(SCENE_ACTIONS.index(Actions.toggle))
     assert kind_at(base, base.target) == ("ball", "red")
     assert concept_values(env)["see_ball_red"]
-    env.step(Actions.pickup)
+    env.step(SCENE_ACTIONS.index(Actions.pickup))
     assert concept_values(env)["carry_ball_red"]
 
 

@@ -88,8 +88,8 @@ PHASES = ("dataset", "pretrain", *ONLINE_PHASES)
 #: Where a phase is played: T1 (the pair's source task, ``pre``) or T2 (its target, ``post``).
 PHASE_TASK = {"source": 0, "adapt": 1, "return": 0}
 SCENE_SIZE = 8
-NUM_ACTIONS = 7   # MiniGrid's action space (the expert uses left, right, forward, pickup and toggle)
-_LEFT, _RIGHT, _FORWARD, _PICKUP, _TOGGLE = 0, 1, 2, 3, 5
+NUM_ACTIONS = 5   # a scene's action space: concepts.SCENE_ACTIONS (left, right, forward, pickup, toggle)
+_LEFT, _RIGHT, _FORWARD, _PICKUP, _TOGGLE = range(NUM_ACTIONS)
 _DIR_VEC = ((1, 0), (0, 1), (-1, 0), (0, -1))   # MiniGrid's DIR_TO_VEC: right, down, left, up
 _NEVER = 10**15  # an injection step no phase reaches: a T1 phase never switches to T2
 
@@ -881,8 +881,11 @@ class Protocol:
         return directory / ("dataset.json" if phase == "dataset" else "manifest.json")
 
     def phase_hash(self, seed, variant=None, phase="dataset", novelty=None) -> str:
+        from otta_lib.novgrid.concepts import SCENE_ACTIONS
+
         c = self.config
-        record = {"seed": seed, "dataset": _record(c.dataset), "pairs": list(c.pairs)}
+        record = {"seed": seed, "dataset": _record(c.dataset), "pairs": list(c.pairs),
+                  "actions": [a.name for a in SCENE_ACTIONS]}
         if phase != "dataset":
             record.update(variant=variant, pretrain=_record(c.pretrain), agent_kwargs=_record(
                 _agent_kwargs(c, variant)), scale=c.scale)

@@ -66,6 +66,7 @@ from typing import Sequence
 
 import gymnasium as gym
 import numpy as np
+from minigrid.core.actions import Actions
 from minigrid.core.constants import COLOR_NAMES
 from minigrid.core.grid import Grid
 from minigrid.core.mission import MissionSpace
@@ -174,6 +175,11 @@ class ConceptLabels(gym.Wrapper):
 
 # ------------------------------------------------------------------------------------------------- scenes
 SCENE_SIZE = 8
+#: A scene's actions, in its ``Discrete(5)`` order, as MiniGrid's. MiniGrid's ``drop`` and ``done`` are left out:
+#: the task never needs them (the goal square takes the carried object), ``done`` does nothing, and ``drop`` undoes
+#: a pick-up -- with it a uniformly random policy completes SpatialScene in 2 of 400 episodes of 256 steps
+#: (it picks the target up in 31% of them and drops it again), without it in 16 (``data/pilots/cbwm-actions``).
+SCENE_ACTIONS: tuple[Actions, ...] = (Actions.left, Actions.right, Actions.forward, Actions.pickup, Actions.toggle)
 
 
 class SceneEnv(MiniGridEnv):
@@ -183,7 +189,8 @@ class SceneEnv(MiniGridEnv):
     reward ``1 - 0.9 t / max_steps`` only when the agent carries the target. A subclass gives the layout as class
     attributes: ``objects`` (cell -> (type, colour)), ``target`` (the cell of the target object), ``goal``,
     ``start`` (the agent's cell), and the cells the scene's novelties use (``far_start``, ``distractors``,
-    ``cabinet``). The agent's initial direction is drawn from the env's RNG.
+    ``cabinet``). The agent's initial direction is drawn from the env's RNG. Its action space is
+    ``Discrete(5)``, the actions :data:`SCENE_ACTIONS` in that order.
     """
 
     objects: dict[tuple[int, int], tuple[str, str]] = {}
@@ -200,6 +207,7 @@ class SceneEnv(MiniGridEnv):
             raise ValueError(f"{type(self).__name__} is a fixed {SCENE_SIZE}x{SCENE_SIZE} scene, got size={size!r}")
         super().__init__(mission_space=MissionSpace(mission_func=self._gen_mission), grid_size=size,
                          max_steps=max_steps if max_steps is not None else 4 * size * size, **kwargs)
+        self.action_space = gym.spaces.Discrete(len(SCENE_ACTIONS))
 
     @staticmethod
     def _gen_mission():
@@ -219,7 +227,10 @@ class SceneEnv(MiniGridEnv):
         self.mission = self._gen_mission()
 
     def step(self, action):
-        obs, reward, terminated, truncated, info = super().step(action)
+        if not self.action_space.contains(action):
+            raise ValueError(f"{type(self).__name__} takes an action in 0..{len(SCENE_ACTIONS) - 1} "
+                             f"({', '.join(a.name for a in SCENE_ACTIONS)}), got {action!r}")
+        obs, reward, terminated, truncated, info = super().step(SCENE_ACTIONS[int(action)])
         if terminated and tuple(self.agent_pos) == tuple(self.goal):
             held = self.carrying
             if held is None or (held.type, held.color) != tuple(self.target_kind):
@@ -513,5 +524,5 @@ SCENE_FAMILIES = {"ObjectScene": "LIBERO_OBJECT_SCENE", "LivingRoomScene": "LIBE
 
 
 __all__ = ["CONCEPT_NAMES", "ConceptLabels", "concept_labels", "concept_values", "check_concept_names",
-           "SceneEnv", "ObjectSceneEnv", "LivingRoomSceneEnv", "SpatialSceneEnv", "SpatialSceneBlockedEnv",
+           "SCENE_ACTIONS", "SceneEnv", "ObjectSceneEnv", "LivingRoomSceneEnv", "SpatialSceneEnv", "SpatialSceneBlockedEnv",
            "SCENE_ENVS", "SCENE_SIZES", "SCENE_NOVELTIES", "SCENE_CATEGORIES", "SCENE_FAMILIES"]
