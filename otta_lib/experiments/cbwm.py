@@ -311,20 +311,21 @@ def check_pair(novelty: str) -> str:
 #: ``small``'s sizing and what its pilots found (see :func:`projected_core_hours`).
 SMALL_NOTE = (
     "not yet learnt anything: 56x56 RGB views (the family's 8-px tiles of the 7x7 view; the thesis's 64x64 is "
-    "not a multiple of the view), 30 pre-training tasks x (10 expert + 10 random) episodes of at most 64 steps "
-    "(about 22k frames), 60 epochs (2,460 updates) with 4-px shifts, the actor-critic pre-trained with the world "
-    "model, DreamerV3 'small' (GRU 128, 8x8 latents, MLPs 1x128, CNN depth 8; batch 16x32, train ratio 32) with "
-    "CEM embeddings of 8, 3 seeds, 2 task pairs on one source scene (SpatialSceneBlocked: surroundings / "
-    "barrier; SpatialSceneCookies: target object), so 5 online phases of 10k env steps in 4 sub-envs (500 "
-    "updates each). Pilots (data/pilots/cbwm-protocol, cbwm-pretrain; seed 0, dreamerv3): after the 3 epochs "
-    "small first had, M0's reward head predicted 0.02 on rewarded validation steps (true 0.83), after 12 to 60 "
-    "epochs ~0.7; from a 60-epoch M0 the source phase saw no reward in 10k steps, whether only the world model "
-    "was transferred (critic ~0, policy uniform) or all of M0 (a near-deterministic policy that timed out in "
-    "every episode). Pre-training cost 0.46 s an update for the world model alone and 0.93 s with the "
-    "actor-critic, an online phase ~350-410 s, beside other jobs on this 2-core machine: "
-    "projected_core_hours(SCALES['small'], 0.93) ~ 19 core-hours, over the issue's ~12 (the reward head had "
-    "plateaued by epoch 12, so fewer epochs are the first saving). The sweep waits on a source phase that "
-    "learns T1.")
+    "not a multiple of the view), the scenes' five actions (concepts.SCENE_ACTIONS), 30 pre-training tasks x "
+    "(10 expert + 10 random) episodes of at most 64 steps (about 22k frames), 60 epochs (2,460 updates) with 4-px "
+    "shifts, the actor-critic pre-trained with the world model, DreamerV3 'small' (GRU 128, 8x8 latents, MLPs "
+    "1x128, CNN depth 8; batch 16x32, train ratio 32) with CEM embeddings of 8, 3 seeds, 2 task pairs on one source "
+    "scene (SpatialSceneBlocked: surroundings / barrier; SpatialSceneCookies: target object), so 5 online phases "
+    "of 10k env steps in 4 sub-envs (500 updates each). Pilots (seed 0, dreamerv3): with MiniGrid's seven actions "
+    "no phase ever saw a reward (data/pilots/cbwm-scenes, cbwm-protocol, cbwm-pretrain: a random policy picks the "
+    "target up and drops it again, completing T1 in 0.5% of episodes); with the five, 4% (data/pilots/"
+    "cbwm-actions), and T1's phases are rewarded, but none learnt it: from scratch 14 rewarded episodes in 30k "
+    "steps, critic's largest imagined value 0.008; from M0's world model only 10 in 20k, 0.015; from all of M0 "
+    "1 in 20k (its pre-trained actor succeeds in 3 of 186 real episodes of its own pre-training tasks, worse "
+    "than random). M0's reward head needs ~12 epochs (0.02 on rewarded validation steps after 3, ~0.7 from 12 "
+    "on). Pre-training cost 0.46 s an update for the world model alone and 0.8-0.93 s with the actor-critic, an "
+    "online phase ~350-410 s per 10k steps: projected_core_hours(SCALES['small'], 0.93) ~ 19 core-hours, over "
+    "the issue's ~12. The sweep waits on a source phase that learns T1.")
 
 SCALES: dict[str, ProtocolConfig] = {
     "smoke": ProtocolConfig("smoke"),

@@ -14,7 +14,12 @@ Arms, each on seed 0, run from the repository root (``PYTHONPATH=$PWD python dat
   ``runs-m0/``; then two source phases on T1 of ``SOURCE_STEPS`` env steps from that one M0: ``source-all``
   (every network, small's transfer) and ``source-wm`` (the world model only, the appendix's partial model transfer).
 
-Finished pieces are skipped. ``pilot.log`` is the log.
+- ``m0-eval``: M0 (every network) played in the real env, 3 greedy and 3 sampled episodes of 256 steps on each of
+  its own pre-training tasks and on T1: does the actor pre-trained in the world model's imagination solve the
+  tasks it was pre-trained on? Writes ``m0_eval.csv``.
+
+``source-all`` or ``source-wm`` as the arm runs that source phase alone. Finished pieces are skipped.
+``pilot.log`` is the log.
 """
 from __future__ import annotations
 
@@ -103,7 +108,7 @@ def protocol_config():
     return dataclasses.replace(small, pretrain=dataclasses.replace(small.pretrain, epochs=EPOCHS))
 
 
-def m0(log) -> None:
+def m0(log, arms=tuple(SOURCE_ARMS)) -> None:
     from otta_lib.experiments import cbwm
 
     config = protocol_config()
@@ -112,8 +117,8 @@ def m0(log) -> None:
     protocol.pretrain(SEED, VARIANT, data)
     model = protocol.phase_dir(SEED, VARIANT, "pretrain") / "model.pt"
     novelty = config.pairs[0]
-    for arm, parts in SOURCE_ARMS.items():
-        directory = HERE / "runs-m0" / arm
+    for arm in arms:
+        parts, directory = SOURCE_ARMS[arm], HERE / "runs-m0" / arm
         if (directory / "done.json").exists():
             log(f"{arm}: finished, skipped")
             continue
@@ -124,6 +129,60 @@ def m0(log) -> None:
                                        parts=parts)
         (directory / "done.json").write_text(json.dumps(result, indent=2))
         log(f"{arm}: {result}")
+
+
+def _scene_task(name: str):
+    """The :class:`~otta_lib.experiments.cbwm.SceneTask` a dataset's task name (``SceneTask.name``) stands for."""
+    from otta_lib.experiments import cbwm
+
+    scene, *parts = name.split("/")
+    fields = {}
+    for part in parts:
+        key, _, value = part.partition("=")
+        if key == "target":
+            fields["target"] = tuple(value.split("-"))
+        elif key == "start":
+            fields["start"] = tuple(int(v) for v in value.split(","))
+        elif key == "cabinet":
+            fields["cabinet"] = value == "True"
+        else:
+            fields[key] = True
+    task = cbwm.SceneTask(scene, **fields)
+    if task.name != name:
+        raise ValueError(f"task name {name!r} parsed as {task.name!r}")
+    return task
+
+
+def m0_eval(log, episodes: int = 3, max_steps: int = 256) -> list[dict]:
+    from otta_lib.experiments import cbwm
+
+    config = protocol_config()
+    protocol = cbwm.Protocol(config, HERE / "runs-m0", log=log)
+    if not protocol.finished(SEED, VARIANT, "pretrain"):
+        raise SystemExit("M0 is not pre-trained yet: run the m0 arm first")
+    spec = cbwm.phase_spec(config, VARIANT, SEED, config.pairs[0], "source")
+    agent, eval_env = cbwm.build_agent(spec, 0)
+    cbwm.load_model(agent, protocol.phase_dir(SEED, VARIANT, "pretrain") / "model.pt")
+    names = json.loads((protocol.seed_dir(SEED) / "dataset.json").read_text())["tasks"]
+    eval_env.get_wrapper_attr("set_next_phase")(0)
+    envs = [(name, cbwm._pixel_env(_scene_task(name).make_base(max_steps=max_steps))) for name in names]
+    envs.append(("T1 (SpatialScene, the source phase's evaluation env)", eval_env))
+    rows = []
+    for name, env in envs:
+        for mode in ("greedy", "sampled"):
+            for episode in range(episodes):
+                obs, _ = env.reset(seed=10_000 + episode)
+                state, ret, length, done = None, 0.0, 0, False
+                while not done:
+                    action, state = agent.act(obs, state, deterministic=mode == "greedy")
+                    obs, reward, terminated, truncated, _ = env.step(action)
+                    ret, length, done = ret + float(reward), length + 1, terminated or truncated
+                rows.append({"task": name, "mode": mode, "episode": episode, "return": ret, "length": length,
+                             "success": ret > 0})
+        done_rows = [r for r in rows if r["task"] == name]
+        log(f"m0-eval: {name}: {sum(r['success'] for r in done_rows)} of {len(done_rows)} succeeded")
+    agent.close()
+    return rows
 
 
 def main(arm: str) -> int:
@@ -138,8 +197,13 @@ def main(arm: str) -> int:
         scratch(log)
     elif arm == "m0":
         m0(log)
+    elif arm == "m0-eval":
+        import pandas as pd
+        pd.DataFrame(m0_eval(log)).to_csv(HERE / "m0_eval.csv", index=False)
+    elif arm in SOURCE_ARMS:   # one source phase alone (M0 pre-trained first if it is not yet)
+        m0(log, (arm,))
     else:
-        raise SystemExit(f"unknown arm {arm!r}; allowed: random, scratch, m0")
+        raise SystemExit(f"unknown arm {arm!r}; allowed: random, scratch, m0, m0-eval, {', '.join(SOURCE_ARMS)}")
     return 0
 
 
