@@ -150,13 +150,18 @@ def test_a_protocol_whose_agents_learnt_fills_the_tables_and_the_scatter(smoke, 
     for i, path in enumerate(sorted(learnt.rglob("episodes.parquet"))):
         table = pd.read_parquet(path)
         train = ~table["eval"].astype(bool)
-        table.loc[train, "ret"] = np.linspace(0.2 + 0.05 * (i % 4), 0.9, int(train.sum()))
+        # each phase's first episode returns a value of its own, every later one 0.9: every model converges (its
+        # plateau within 10% of its task's best) whatever the phase's episode count, and adapts by its second episode
+        returns = np.full(int(train.sum()), 0.9)
+        returns[0] = 0.7 + 0.05 * (i % 4)
+        table.loc[train, "ret"] = returns
         table.to_parquet(path, index=False)
     notebook = execute_draft(DRAFT, learnt, tmp_path / "out")
     assert not errors(notebook)
     figures = tmp_path / "out" / "figures"
     per_run = pd.read_csv(figures / "cbwm_smoke_per_run.csv")
     assert per_run["plateau"].gt(0).all() and per_run["adaptive_efficiency"].notna().all()
+    assert per_run["converged_target"].all() and per_run["converged_source"].all()
     points = pd.read_csv(figures / "cbwm_smoke_change_vs_efficiency.csv")
     assert len(points) == 6 and points["adaptive_efficiency"].notna().all()   # 3 variants x (M1→M2, M2→M1′)
     assert "Kendall's τ" in prose(notebook)

@@ -51,7 +51,7 @@ def trajectory(env, seed, steps=60):
     obs, info = env.reset(seed=seed)
     out = [(obs["image"].tobytes(), info["phase"])]
     for _ in range(steps):
-        obs, r, term, trunc, info = env.step(int(rng.integers(7)))
+        obs, r, term, trunc, info = env.step(int(rng.integers(env.action_space.n)))
         out.append((obs["image"].tobytes(), r, term, trunc, info["phase"]))
         if term or trunc:
             obs, info = env.reset()
@@ -347,7 +347,7 @@ def test_nothing_changes_before_the_injection_point(name):
     base.reset(seed=5)
     same = True
     for _ in range(2000):
-        a = int(rng.integers(7))
+        a = int(rng.integers(wrapped.action_space.n))
         o1, r1, t1, u1, _ = wrapped.step(a)
         o2, r2, t2, u2, _ = base.step(a)
         if not (np.array_equal(o1["image"], o2["image"]) and (r1, t1, u1) == (r2, t2, u2)):
@@ -520,7 +520,7 @@ def test_features_render_back_into_the_same_observation(novelty):
             apply_features(twin, env.symbolic_layout, vec)
             assert np.array_equal(twin.gen_obs()["image"], env.unwrapped.gen_obs()["image"])
             assert np.array_equal(env.symbolic_layout.features(twin), vec)
-            *_, term, trunc, _ = env.step(int(rng.integers(7)))
+            *_, term, trunc, _ = env.step(int(rng.integers(env.action_space.n)))
             if term or trunc:
                 break
 

@@ -168,7 +168,7 @@ def test_rollouts_match_minigrid(spec, phase):
         obs, info = env.reset(seed=seed)
         assert_same_obs(obs, MiniGridEnv.gen_obs(base))
         for _ in range(STEPS_PER_ROLLOUT):
-            obs, _, terminated, truncated, info = env.step(int(rng.integers(7)))
+            obs, _, terminated, truncated, info = env.step(int(rng.integers(env.action_space.n)))
             phases.add(info["phase"])
             ref = MiniGridEnv.gen_obs(base)
             assert_same_obs(obs, ref)  # what the step returned, through the NovGrid wrapper
