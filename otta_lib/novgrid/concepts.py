@@ -524,5 +524,6 @@ SCENE_FAMILIES = {"ObjectScene": "LIBERO_OBJECT_SCENE", "LivingRoomScene": "LIBE
 
 
 __all__ = ["CONCEPT_NAMES", "ConceptLabels", "concept_labels", "concept_values", "check_concept_names",
-           "SCENE_ACTIONS", "SceneEnv", "ObjectSceneEnv", "LivingRoomSceneEnv", "SpatialSceneEnv", "SpatialSceneBlockedEnv",
+           "SCENE_ACTIONS", "SceneEnv", "ObjectSceneEnv", "LivingRoomSceneEnv", "SpatialSceneEnv",
+           "SpatialSceneBlockedEnv",
            "SCENE_ENVS", "SCENE_SIZES", "SCENE_NOVELTIES", "SCENE_CATEGORIES", "SCENE_FAMILIES"]
